@@ -1,0 +1,27 @@
+"""``python -m sb3_dbrm COMMAND ...``: the project's command-line tools, one module per command."""
+
+import importlib
+import sys
+
+# command -> module exposing ``main(argv: list[str]) -> int``; imported only when used
+COMMANDS = {
+    "check-determinism": "sb3_dbrm.determinism",
+    "run": "sb3_dbrm.experiments.sweep",
+    "reproduce": "sb3_dbrm.experiments.reproduce",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        print("usage: python -m sb3_dbrm {" + ",".join(COMMANDS) + "} ...", file=sys.stderr)
+        if argv and argv[0] not in ("-h", "--help"):
+            print(f"error: unknown command {argv[0]!r}", file=sys.stderr)
+            return 2
+        return 0 if argv else 2
+    module = importlib.import_module(COMMANDS[argv[0]])
+    return module.main(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,3 @@
+from sb3_dbrm.callbacks.bellman_residual import BellmanResidualCallback
+
+__all__ = ["BellmanResidualCallback"]

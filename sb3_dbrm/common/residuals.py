@@ -1,0 +1,55 @@
+"""The Bellman residual δ of a Q-network on a batch of transitions, shared by every algorithm and callback."""
+
+import torch as th
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, PyTorchObs, ReplayBufferSamples
+from torch import nn
+
+
+def joint_q_values(q_net: nn.Module, observations: PyTorchObs, next_observations: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Q(s, ·) and Q(s', ·) of one network in a single forward pass over the concatenated batch.
+
+    One pass of 2B rows costs less than two passes of B rows. Layers that mix rows (batch norm in
+    training mode) see the joint batch.
+
+    :param q_net: network mapping observations to one value per action
+    :param observations: batch of observations s (a tensor or a dict of tensors)
+    :param next_observations: batch of next observations s', same structure as ``observations``
+    :return: ``(q_values, next_q_values)``, each of shape (batch, n_actions)
+    """
+    if isinstance(observations, dict):
+        assert isinstance(next_observations, dict)
+        batch_size = next(iter(observations.values())).shape[0]
+        joint: PyTorchObs = {key: th.cat([observations[key], next_observations[key]]) for key in observations}
+    else:
+        assert isinstance(next_observations, th.Tensor)
+        batch_size = observations.shape[0]
+        joint = th.cat([observations, next_observations])
+    q_all = q_net(joint)
+    return q_all[:batch_size], q_all[batch_size:]
+
+
+def bellman_residuals(
+    q_values: th.Tensor,
+    next_q_values: th.Tensor,
+    replay_data: ReplayBufferSamples | DictReplayBufferSamples,
+    gamma: float,
+    residual_weight: float = 1.0,
+) -> th.Tensor:
+    """
+    δ = f(s, a) - r - γ (1 - done) max_a' f(s', a'), the residual inside L_D(f; f) (thesis Eq. 2.4).
+
+    :param q_values: Q(s, ·) of shape (batch, n_actions)
+    :param next_q_values: Q(s', ·) of shape (batch, n_actions), from the same network for L_D(f; f)
+    :param replay_data: the batch (actions, rewards, dones and, for n-step returns, discounts)
+    :param gamma: discount factor, used when the batch carries no per-sample discounts
+    :param residual_weight: β of Baird's residual algorithm: the gradient through max_a' f(s', a') is
+        scaled by β (1: full residual gradient, DBRM; 0: semi-gradient). The value of δ does not depend on β.
+    :return: δ of shape (batch, 1)
+    """
+    discounts = replay_data.discounts if replay_data.discounts is not None else gamma
+    current_q = th.gather(q_values, dim=1, index=replay_data.actions.long())
+    next_v = next_q_values.max(dim=1, keepdim=True).values
+    if residual_weight != 1.0:
+        next_v = residual_weight * next_v + (1.0 - residual_weight) * next_v.detach()
+    return current_q - replay_data.rewards - (1 - replay_data.dones) * discounts * next_v

@@ -1,0 +1,254 @@
+from typing import Any, ClassVar, TypeVar
+
+import torch as th
+from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule
+from torch.nn import functional as F
+
+from sb3_dbrm.common.residuals import bellman_residuals, joint_q_values
+from sb3_dbrm.dbrm.policies import CnnPolicy, DBRMPolicy, MlpPolicy, MultiInputPolicy
+
+SelfDBRM = TypeVar("SelfDBRM", bound="DBRM")
+
+LOSSES = ("squared", "huber")
+
+
+class DBRM(DQN):
+    """
+    Deterministic Bellman Residual Minimization (DBRM)
+
+    Q-learning's update with the gradient flowing through ``max_a' f(s', a')`` of the same online
+    network: gradient descent on the empirical Bellman residual L_D(f; f) (thesis Eq. 3.1/3.2).
+    There is no target network. Sound without double sampling when the dynamics are (nearly)
+    deterministic (thesis Proposition 3.1).
+
+    Everything DQN supports works the same (replay buffers, n-step returns, VecNormalize, HER,
+    schedules, callbacks). Default hyperparameters follow the thesis (Section 4.1), not DQN's.
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate, it can be a function
+        of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: must be ``None``: DBRM has no target network to soft-update
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
+        Set to ``-1`` means to do as many gradient steps as steps done in the environment
+        during the rollout.
+    :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
+        (``handle_timeout_termination=False`` treats time-limit truncations as terminal).
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+        at a cost of more complexity.
+    :param n_steps: When n_step > 1, uses n-step returns (with the NStepReplayBuffer) in the residual.
+    :param target_update_interval: must be ``None``: DBRM has no target network to update
+    :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
+    :param exploration_initial_eps: initial value of random action probability
+    :param exploration_final_eps: final value of random action probability
+    :param max_grad_norm: The maximum value for the gradient clipping
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
+        debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param loss: ``"squared"`` (mean δ², the thesis's choice) or ``"huber"`` (smooth L1 on δ)
+    :param residual_weight: β in [0, 1] of Baird's residual algorithm: the gradient through the next-state
+        term is scaled by β. 1 is DBRM, 0 is the semi-gradient update without a target network.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: DBRMPolicy
+
+    def __init__(
+        self,
+        policy: str | type[DBRMPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 5e-4,
+        buffer_size: int = 50_000,
+        learning_starts: int = 1_000,
+        batch_size: int = 32,
+        tau: float | None = None,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int | None = None,
+        exploration_fraction: float = 1.0,
+        exploration_initial_eps: float = 0.1,
+        exploration_final_eps: float = 0.02,
+        max_grad_norm: float = 10,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        loss: str = "squared",
+        residual_weight: float = 1.0,
+        _init_setup_model: bool = True,
+    ) -> None:
+        for name, value in (("tau", tau), ("target_update_interval", target_update_interval)):
+            if value is not None:
+                raise ValueError(
+                    f"{type(self).__name__} has no target network: `{name}` must be None (got {value!r}). "
+                    "Use DQN for a target network, or residual_weight=0 for the semi-gradient update."
+                )
+        if loss not in LOSSES:
+            raise ValueError(f"`loss` must be one of {LOSSES} (got {loss!r})")
+        if not 0.0 <= residual_weight <= 1.0:  # also rejects NaN
+            raise ValueError(f"`residual_weight` must be in [0, 1] (got {residual_weight!r})")
+        self.loss = loss
+        self.residual_weight = float(residual_weight)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.tau = None  # type: ignore[assignment]
+        self.target_update_interval = None  # type: ignore[assignment]
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        OffPolicyAlgorithm._setup_model(self)
+        self.q_net = self.policy.q_net
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_fraction,
+        )
+        self._reset_train_stats()
+
+    def _create_aliases(self) -> None:
+        self.q_net = self.policy.q_net
+
+    def _on_step(self) -> None:
+        # No target network to update: only the exploration schedule moves.
+        self._n_calls += 1
+        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def _residual_loss(self, delta: th.Tensor) -> th.Tensor:
+        """
+        The objective on a batch of residuals δ.
+
+        :param delta: Bellman residuals of shape (batch, 1)
+        :return: scalar loss
+        """
+        if self.loss == "huber":
+            return F.smooth_l1_loss(delta, th.zeros_like(delta))
+        # L_D(f; f) = mean δ² (thesis Eq. 2.4 with f' = f)
+        return delta.square().mean()
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Switch to train mode (this affects batch norm / dropout)
+        self.policy.set_training_mode(True)
+        # Update learning rate according to schedule
+        self._update_learning_rate(self.policy.optimizer)
+
+        for _ in range(gradient_steps):
+            # Sample replay buffer
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            # Q(s, ·) and Q(s', ·) of the same online network f, in one forward pass
+            q_values, next_q_values = joint_q_values(self.q_net, replay_data.observations, replay_data.next_observations)
+            # δ = f(s,a) - r - γ max_a' f(s',a'), gradient through both terms (β-weighted on the second)
+            delta = bellman_residuals(q_values, next_q_values, replay_data, self.gamma, self.residual_weight)
+            loss = self._residual_loss(delta)
+
+            # Optimize the policy
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            # Clip gradient norm
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+
+            # Accumulated on the device: read back once per log dump, not once per update
+            with th.no_grad():
+                q_taken = q_values.gather(1, replay_data.actions.long())
+                self._train_stats += th.stack((loss, delta.square().mean(), q_taken.mean()))
+        self._train_stats_count += gradient_steps
+
+        # Increase update counter
+        self._n_updates += gradient_steps
+
+    def _reset_train_stats(self) -> None:
+        self._train_stats = th.zeros(3, device=self.device)
+        self._train_stats_count = 0
+
+    def _record_train_stats(self) -> None:
+        """Record the means of the training statistics since the last dump."""
+        if self._train_stats_count > 0:
+            loss, residual, q_mean = (self._train_stats / self._train_stats_count).tolist()
+            self.logger.record("train/loss", loss)
+            # mean δ² with the online network on both sides: the same definition as BellmanResidualCallback
+            self.logger.record("train/bellman_residual", residual)
+            self.logger.record("train/q_mean", q_mean)
+            self._reset_train_stats()
+        self.logger.record("train/n_updates", self._n_updates)
+
+    def dump_logs(self) -> None:
+        self._record_train_stats()
+        super().dump_logs()
+
+    def learn(
+        self: SelfDBRM,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DBRM",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDBRM:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_train_stats", "_train_stats_count"]

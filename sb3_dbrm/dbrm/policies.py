@@ -1,0 +1,52 @@
+"""DBRM policies: DQN's Q-network and optimizer, without a target network."""
+
+from typing import Any
+
+from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.dqn.policies import DQNPolicy
+from torch import nn
+
+
+class DBRMPolicy(DQNPolicy):
+    """
+    Q-network policy for DBRM: the same network and optimizer as DQN's policy, and no target network.
+
+    DBRM minimizes L_D(f; f) with the gradient flowing through both sides of the residual, so the
+    frozen copy f⁻ that DQN keeps has no role; not building it saves its memory and its updates.
+    Defaults follow the thesis (Section 4.1.2): two hidden layers of 64 units with tanh.
+    Takes the same arguments as :class:`stable_baselines3.dqn.policies.DQNPolicy`.
+    """
+
+    def __init__(self, *args: Any, net_arch: list[int] | None = None, activation_fn: type[nn.Module] = nn.Tanh, **kwargs: Any):
+        super().__init__(*args, net_arch=net_arch, activation_fn=activation_fn, **kwargs)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        """
+        Create the Q-network and its optimizer.
+
+        :param lr_schedule: learning-rate schedule; ``lr_schedule(1)`` is the initial learning rate
+        """
+        self.q_net = self.make_q_net()
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.parameters(),
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,
+        )
+
+
+MlpPolicy = DBRMPolicy
+
+
+class CnnPolicy(DBRMPolicy):
+    """DBRM policy for image observations (NatureCNN features); arguments as :class:`DBRMPolicy`."""
+
+    def __init__(self, *args: Any, features_extractor_class: type = NatureCNN, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPolicy(DBRMPolicy):
+    """DBRM policy for dict observations (CombinedExtractor features); arguments as :class:`DBRMPolicy`."""
+
+    def __init__(self, *args: Any, features_extractor_class: type = CombinedExtractor, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
