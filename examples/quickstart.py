@@ -1,7 +1,7 @@
 """Quick start: a short DBRM training on CartPole-v1 with TensorBoard logs, then its evaluation return.
 
-    python examples/quickstart.py [--timesteps 20000] [--tensorboard-log runs/]
-    tensorboard --logdir runs/
+python examples/quickstart.py [--timesteps 20000] [--tensorboard-log runs/]
+tensorboard --logdir runs/
 """
 
 import argparse

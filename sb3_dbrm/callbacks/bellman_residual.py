@@ -11,7 +11,8 @@ class BellmanResidualCallback(BaseCallback):
 
     Every ``log_freq`` calls, samples ``batch_size`` transitions from the model's replay buffer and
     records ``train/bellman_residual`` (mean δ² with the online network on both sides, L_D(f; f) of
-    the thesis) and ``train/q_mean`` (mean Q(s, a) of the batch), averaged until the next log dump.
+    the thesis) and ``train/q_mean`` (mean Q(s, a) of the batch), averaged until the next log dump,
+    and ``train/n_updates`` on every step.
     With DQN this gives the curve of the thesis's Fig. 4.1 (bottom row) from the same definition as
     DBRM's, so the two can share a plot.
 
@@ -34,13 +35,15 @@ class BellmanResidualCallback(BaseCallback):
     def _on_step(self) -> bool:
         model = self.model
         assert isinstance(model, DQN) and model.replay_buffer is not None
+        # DQN keeps n_updates out of TensorBoard; this puts it on the same axis as DBRM's
+        self.logger.record("train/n_updates", model._n_updates)
         if self.n_calls % self.log_freq != 0 or model.num_timesteps < model.learning_starts or model.replay_buffer.size() == 0:
             return True
         replay_data = model.replay_buffer.sample(self.batch_size or model.batch_size, env=model._vec_normalize_env)
         with th.no_grad():
             q_values, next_q_values = joint_q_values(model.q_net, replay_data.observations, replay_data.next_observations)
-            delta = bellman_residuals(q_values, next_q_values, replay_data, model.gamma)
             q_taken = q_values.gather(1, replay_data.actions.long())
+            delta = bellman_residuals(q_taken, next_q_values, replay_data, model.gamma)
         self.logger.record_mean("train/bellman_residual", delta.square().mean().item())
         self.logger.record_mean("train/q_mean", q_taken.mean().item())
         return True

@@ -30,7 +30,7 @@ def joint_q_values(q_net: nn.Module, observations: PyTorchObs, next_observations
 
 
 def bellman_residuals(
-    q_values: th.Tensor,
+    current_q: th.Tensor,
     next_q_values: th.Tensor,
     replay_data: ReplayBufferSamples | DictReplayBufferSamples,
     gamma: float,
@@ -39,7 +39,7 @@ def bellman_residuals(
     """
     δ = f(s, a) - r - γ (1 - done) max_a' f(s', a'), the residual inside L_D(f; f) (thesis Eq. 2.4).
 
-    :param q_values: Q(s, ·) of shape (batch, n_actions)
+    :param current_q: Q(s, a) of the batch's actions, shape (batch, 1)
     :param next_q_values: Q(s', ·) of shape (batch, n_actions), from the same network for L_D(f; f)
     :param replay_data: the batch (actions, rewards, dones and, for n-step returns, discounts)
     :param gamma: discount factor, used when the batch carries no per-sample discounts
@@ -48,7 +48,6 @@ def bellman_residuals(
     :return: δ of shape (batch, 1)
     """
     discounts = replay_data.discounts if replay_data.discounts is not None else gamma
-    current_q = th.gather(q_values, dim=1, index=replay_data.actions.long())
     next_v = next_q_values.max(dim=1, keepdim=True).values
     if residual_weight != 1.0:
         next_v = residual_weight * next_v + (1.0 - residual_weight) * next_v.detach()

@@ -153,7 +153,7 @@ class DBRM(DQN):
 
     def _setup_model(self) -> None:
         OffPolicyAlgorithm._setup_model(self)
-        self.q_net = self.policy.q_net
+        self._create_aliases()
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps,
             self.exploration_final_eps,
@@ -163,6 +163,8 @@ class DBRM(DQN):
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
+        # Listed once: clip_grad_norm_ would otherwise walk the module tree on every update
+        self._clipped_parameters = list(self.policy.parameters())
 
     def _on_step(self) -> None:
         # No target network to update: only the exploration schedule moves.
@@ -193,21 +195,22 @@ class DBRM(DQN):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # Q(s, ·) and Q(s', ·) of the same online network f, in one forward pass
             q_values, next_q_values = joint_q_values(self.q_net, replay_data.observations, replay_data.next_observations)
+            # Retrieve the q-values for the actions from the replay buffer
+            current_q = th.gather(q_values, dim=1, index=replay_data.actions.long())
             # δ = f(s,a) - r - γ max_a' f(s',a'), gradient through both terms (β-weighted on the second)
-            delta = bellman_residuals(q_values, next_q_values, replay_data, self.gamma, self.residual_weight)
+            delta = bellman_residuals(current_q, next_q_values, replay_data, self.gamma, self.residual_weight)
             loss = self._residual_loss(delta)
 
             # Optimize the policy
             self.policy.optimizer.zero_grad()
             loss.backward()
             # Clip gradient norm
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(self._clipped_parameters, self.max_grad_norm, foreach=True)
             self.policy.optimizer.step()
 
             # Accumulated on the device: read back once per log dump, not once per update
             with th.no_grad():
-                q_taken = q_values.gather(1, replay_data.actions.long())
-                self._train_stats += th.stack((loss, delta.square().mean(), q_taken.mean()))
+                self._train_stats += th.stack((loss, delta.square().mean(), current_q.mean()))
         self._train_stats_count += gradient_steps
 
         # Increase update counter
@@ -251,4 +254,4 @@ class DBRM(DQN):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_train_stats", "_train_stats_count"]
+        return [*super()._excluded_save_params(), "_train_stats", "_train_stats_count", "_clipped_parameters"]

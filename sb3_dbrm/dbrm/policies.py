@@ -2,6 +2,7 @@
 
 from typing import Any
 
+import torch as th
 from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.dqn.policies import DQNPolicy
@@ -14,12 +15,31 @@ class DBRMPolicy(DQNPolicy):
 
     DBRM minimizes L_D(f; f) with the gradient flowing through both sides of the residual, so the
     frozen copy f⁻ that DQN keeps has no role; not building it saves its memory and its updates.
-    Defaults follow the thesis (Section 4.1.2): two hidden layers of 64 units with tanh.
+    Defaults follow the thesis (Section 4.1.2): two hidden layers of 64 units with tanh, Adam.
+    Adam runs its fused implementation unless ``optimizer_kwargs`` are given: the same update rule,
+    computed in one kernel instead of several per parameter, which matters for networks this small.
     Takes the same arguments as :class:`stable_baselines3.dqn.policies.DQNPolicy`.
     """
 
-    def __init__(self, *args: Any, net_arch: list[int] | None = None, activation_fn: type[nn.Module] = nn.Tanh, **kwargs: Any):
-        super().__init__(*args, net_arch=net_arch, activation_fn=activation_fn, **kwargs)
+    def __init__(
+        self,
+        *args: Any,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ):
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            optimizer_kwargs = {"fused": True}
+        super().__init__(
+            *args,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            **kwargs,
+        )
 
     def _build(self, lr_schedule: Schedule) -> None:
         """
