@@ -1,0 +1,1 @@
+"""Statistics, claim verdicts, figures and the Markdown report of the thesis reproduction."""

@@ -1,0 +1,71 @@
+"""Claim rules and confidence intervals, on synthetic data whose answer is known."""
+
+import numpy as np
+import pytest
+
+from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, all_of, below, greater, not_worse
+from sb3_dbrm.reports.stats import difference_ci, mean_ci
+
+
+def test_mean_ci_covers_the_mean_and_shrinks_with_more_data():
+    rng = np.random.default_rng(0)
+    small, large = rng.normal(10, 2, size=5), rng.normal(10, 2, size=500)
+    small_ci, large_ci = mean_ci(small), mean_ci(large)
+    assert small_ci.low < small.mean() < small_ci.high
+    assert large_ci.high - large_ci.low < small_ci.high - small_ci.low
+    # The standard error of the mean of 500 N(10, 2) draws is 0.09: a 95% interval is about ±0.18
+    assert large_ci.high - large_ci.low == pytest.approx(2 * 1.96 * 2 / np.sqrt(500), rel=0.25)
+
+
+def test_mean_ci_is_seeded():
+    values = [1.0, 4.0, 2.0, 8.0]
+    assert mean_ci(values, seed=3) == mean_ci(values, seed=3)
+
+
+def test_ci_with_too_few_values_is_nan():
+    interval = mean_ci([3.0])
+    assert interval.mean == 3.0 and np.isnan(interval.low) and interval.n == 1
+
+
+def test_constant_values_give_a_point_interval():
+    interval = mean_ci([2.0, 2.0, 2.0])
+    assert interval.low == interval.high == 2.0
+
+
+def test_difference_ci_sign():
+    interval = difference_ci([10.0, 11.0, 12.0, 10.5], [1.0, 2.0, 1.5, 0.5])
+    assert interval.low > 0 and interval.mean == pytest.approx(9.625)
+
+
+@pytest.mark.parametrize(
+    "a,b,expected",
+    [
+        ([500, 490, 480, 495], [200, 250, 180, 220], REPRODUCED),
+        ([200, 250, 180, 220], [500, 490, 480, 495], NOT_REPRODUCED),
+        ([300, 100, 500, 200], [250, 300, 150, 350], INCONCLUSIVE),
+        ([300], [100, 200], INCONCLUSIVE),
+    ],
+)
+def test_greater(a, b, expected):
+    assert greater("A beats B", a, b, ("A", "B")).verdict == expected
+
+
+def test_not_worse_uses_the_margin():
+    a, b = [-105.0, -110.0, -108.0], [-100.0, -101.0, -99.0]
+    assert not_worse("A as good as B", a, b, margin=20, names=("A", "B")).verdict == REPRODUCED
+    assert not_worse("A as good as B", a, b, margin=2, names=("A", "B")).verdict == NOT_REPRODUCED
+
+
+def test_below():
+    assert below("breaks down", [-500, -499, -500], -400, "DBRM").verdict == REPRODUCED
+    assert below("breaks down", [-100, -120, -90], -400, "DBRM").verdict == NOT_REPRODUCED
+    assert below("breaks down", [-500, -100, -450, -300], -400, "DBRM").verdict == INCONCLUSIVE
+
+
+def test_all_of():
+    yes = below("x", [1.0, 1.0], 2.0, "g")
+    no = below("x", [3.0, 3.0], 2.0, "g")
+    maybe = below("x", [1.0, 3.0], 2.0, "g")
+    assert all_of("both", [yes, yes], "both parts").verdict == REPRODUCED
+    assert all_of("both", [yes, no], "both parts").verdict == NOT_REPRODUCED
+    assert all_of("both", [yes, maybe], "both parts").verdict == INCONCLUSIVE
