@@ -1,0 +1,14 @@
+"""
+The rl-zoo3 bridge: DBRM and PNormDBRM as rl-zoo3 algorithms, with the thesis's hyperparameters.
+
+Importing this package registers ``dbrm`` and ``pnorm_dbrm`` in ``rl_zoo3.ALGOS`` and their search
+spaces; ``python -m sb3_dbrm.zoo train --algo dbrm --env CartPole-v1`` runs rl-zoo3's ``train`` with them.
+"""
+
+from sb3_dbrm.zoo.exp_manager import ZooExperimentManager
+from sb3_dbrm.zoo.registry import HYPERPARAMS_DIR, ZOO_ALGOS, hyperparams_path, register_algos
+from sb3_dbrm.zoo.validation import ZooConfigError
+
+__all__ = ["HYPERPARAMS_DIR", "ZOO_ALGOS", "ZooConfigError", "ZooExperimentManager", "hyperparams_path", "register_algos"]
+
+register_algos()

@@ -1,0 +1,207 @@
+"""
+``python -m sb3_dbrm.zoo COMMAND [rl-zoo3 flags]`` (console script ``sb3-dbrm-zoo``).
+
+Runs rl-zoo3's own scripts with ``dbrm`` and ``pnorm_dbrm`` registered as algorithms, this
+project's YAML files as their default hyperparameters, and ``sb3_dbrm`` imported (so its env ids
+are registered, as ``--gym-packages sb3_dbrm`` would). Every rl-zoo3 flag keeps its meaning.
+"""
+
+import argparse
+import contextlib
+import difflib
+import importlib
+import random
+import re
+import runpy
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+import sb3_dbrm  # noqa: F401  (registers the sb3_dbrm/... env ids)
+from sb3_dbrm.zoo.registry import HYPERPARAMS_DIR, hyperparams_path, register_algos
+from sb3_dbrm.zoo.validation import ZooConfigError
+
+PROG = "sb3-dbrm-zoo"
+
+USAGE = f"""usage: {PROG} COMMAND [rl-zoo3 flags]   (or: python -m sb3_dbrm.zoo COMMAND ...)
+
+commands (rl-zoo3's scripts, with dbrm and pnorm_dbrm registered; COMMAND -h for the flags):
+  train             train, or search hyperparameters with -optimize
+  enjoy             run a trained agent
+  record_video      record a video of a trained agent
+  plot_train        plot training curves        (plus --savefig PATH: save instead of showing)
+  all_plots         plot evaluation results     (plus --savefig PATH)
+  plot_from_file    plot all_plots' saved data  (plus --savefig PATH)
+  hyperparams-path  print the path of this project's hyperparameter file for an algorithm:
+                    -conf "$({PROG} hyperparams-path dqn)" trains the thesis's Q-learning baseline
+"""
+
+
+@contextlib.contextmanager
+def _replaced(owner: Any, name: str, value: Any) -> Iterator[None]:
+    old = getattr(owner, name)
+    setattr(owner, name, value)
+    try:
+        yield
+    finally:
+        setattr(owner, name, old)
+
+
+def _run_script(command: str, args: list[str], script: Callable[[], Any]) -> int:
+    # rl-zoo3's scripts parse sys.argv themselves
+    with _replaced(sys, "argv", [f"{PROG} {command}", *args]):
+        script()
+    return 0
+
+
+def _check_env(args: list[str]) -> None:
+    """Refuse an env id that is not registered, before rl-zoo3 starts (exact ``--env`` flags only)."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--env")
+    parser.add_argument("--gym-packages", nargs="+", default=[])
+    known, _ = parser.parse_known_args(args)
+    for module in known.gym_packages:
+        importlib.import_module(module)
+    if known.env is None or known.env in gym.registry:
+        return
+    close = difflib.get_close_matches(known.env, list(gym.registry), n=3)
+    ours = sorted(env_id for env_id in gym.registry if env_id.startswith("sb3_dbrm/"))
+    message = f"env id {known.env!r} is not registered"
+    if close:
+        message += f"; did you mean {' or '.join(map(repr, close))}?"
+    if ours:
+        message += f" (this project's ids: {', '.join(ours)})"
+    raise ZooConfigError(message)
+
+
+def _prepare_storage(args: list[str], attempts: int = 5) -> None:
+    """
+    Create the tables of an Optuna database given with ``--storage`` before rl-zoo3 opens it.
+
+    Workers started at the same time on a new database race to create them, and all but one fail
+    (a unique-constraint error); here the losers wait and find the tables made.
+    """
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--storage")
+    storage = parser.parse_known_args(args)[0].storage
+    if storage is None or storage.endswith(".log"):  # rl-zoo3 opens a .log path as a journal file
+        return
+    import optuna
+    import sqlalchemy.exc
+
+    for attempt in range(attempts):
+        try:
+            optuna.storages.RDBStorage(storage)
+            return
+        except sqlalchemy.exc.SQLAlchemyError:
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.5 + random.random())
+
+
+def train(args: list[str]) -> int:
+    """rl-zoo3's ``train``, with :class:`~sb3_dbrm.zoo.exp_manager.ZooExperimentManager`."""
+    import rl_zoo3.train
+
+    from sb3_dbrm.zoo.exp_manager import ZooExperimentManager
+
+    _check_env(args)
+    _prepare_storage(args)
+    with _replaced(rl_zoo3.train, "ExperimentManager", ZooExperimentManager):
+        return _run_script("train", args, rl_zoo3.train.train)
+
+
+def enjoy(args: list[str]) -> int:
+    """rl-zoo3's ``enjoy``."""
+    import rl_zoo3.enjoy
+
+    _check_env(args)
+    return _run_script("enjoy", args, rl_zoo3.enjoy.enjoy)
+
+
+def record_video(args: list[str]) -> int:
+    """rl-zoo3's ``record_video`` (a ``__main__`` block there, so it runs as a module)."""
+    _check_env(args)
+    return _run_script("record_video", args, lambda: runpy.run_module("rl_zoo3.record_video", run_name="__main__"))
+
+
+def _plot(command: str, args: list[str]) -> int:
+    """rl-zoo3's plot script ``command``; with ``--savefig PATH`` its figures go to files instead of a window."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--savefig", type=Path)
+    known, rest = parser.parse_known_args(args)
+    if known.savefig is None:
+        import rl_zoo3.plots
+
+        return _run_script(command, rest, getattr(rl_zoo3.plots, command))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import rl_zoo3.plots
+    from matplotlib import pyplot as plt
+
+    with _replaced(plt, "show", lambda *_, **__: None):
+        _run_script(command, rest, getattr(rl_zoo3.plots, command))
+    figures = [plt.figure(number) for number in plt.get_fignums()]
+    path: Path = known.savefig
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for figure in figures:
+        # One figure keeps the name given; several are told apart by their titles
+        label = re.sub(r"[^A-Za-z0-9.-]+", "_", figure.get_label()).strip("_")
+        target = path if len(figures) == 1 else path.with_name(f"{path.stem}-{label or figure.number}{path.suffix}")
+        figure.savefig(target)
+        print(f"Saved {target}")
+        plt.close(figure)
+    return 0
+
+
+def print_hyperparams_path(args: list[str]) -> int:
+    """Print this project's hyperparameter file for an algorithm (or their folder)."""
+    algos = sorted(path.stem for path in HYPERPARAMS_DIR.glob("*.yml"))
+    parser = argparse.ArgumentParser(prog=f"{PROG} hyperparams-path", description=print_hyperparams_path.__doc__)
+    parser.add_argument("algo", nargs="?", choices=algos, help="algorithm; without it, the folder")
+    algo = parser.parse_args(args).algo
+    print(HYPERPARAMS_DIR if algo is None else hyperparams_path(algo))
+    return 0
+
+
+COMMANDS: dict[str, Callable[[list[str]], int]] = {
+    "train": train,
+    "enjoy": enjoy,
+    "record_video": record_video,
+    "plot_train": lambda args: _plot("plot_train", args),
+    "all_plots": lambda args: _plot("all_plots", args),
+    "plot_from_file": lambda args: _plot("plot_from_file", args),
+    "hyperparams-path": print_hyperparams_path,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    Run one zoo command.
+
+    :param argv: the command and its flags (default: ``sys.argv[1:]``)
+    :return: the exit status: 0, or 2 for a refused command line or hyperparameter entry
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE, file=sys.stdout if argv else sys.stderr)
+        return 0 if argv else 2
+    command, args = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(USAGE, file=sys.stderr)
+        close = difflib.get_close_matches(command, list(COMMANDS), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        print(f"{PROG}: error: unknown command {command!r}{hint}; one of {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    register_algos()
+    try:
+        return COMMANDS[command](args)
+    except ZooConfigError as error:
+        print(f"{PROG} {command}: error: {error}", file=sys.stderr)
+        return 2

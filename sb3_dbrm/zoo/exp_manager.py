@@ -1,0 +1,79 @@
+"""rl-zoo3's ExperimentManager with this project's hyperparameter files, checking an entry before anything is written."""
+
+import contextlib
+import os
+import shutil
+from typing import Any
+
+import yaml
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.utils import ALGOS
+
+from sb3_dbrm.zoo.registry import ZOO_ALGOS, hyperparams_path
+from sb3_dbrm.zoo.validation import ZooConfigError, check_constructor_args, check_entry
+
+
+class ZooExperimentManager(ExperimentManager):
+    """
+    rl-zoo3's :class:`~rl_zoo3.exp_manager.ExperimentManager`, changed in three ways:
+
+    - for this project's algorithms (``dbrm``, ``pnorm_dbrm``) the default hyperparameter file is
+      the one shipped in ``sb3_dbrm/hyperparams/`` (an explicit ``-conf`` still wins);
+    - the entry is checked against the algorithm's constructor before the log folder is created
+      (:mod:`sb3_dbrm.zoo.validation`), and a refused entry raises :class:`ZooConfigError`;
+    - if setting up fails all the same, the run folder it created is removed again.
+
+    Takes the same arguments as rl-zoo3's.
+    """
+
+    def __init__(self, *args: Any, config: str | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, config=config, **kwargs)
+        if config is None and self.algo in ZOO_ALGOS:
+            self.config = str(hyperparams_path(self.algo))
+
+    @property
+    def _where(self) -> str:
+        params = " and -params" if self.custom_hyperparams else ""
+        return f"{self.algo} on {self.env_name.gym_id} ({self.config}{params})"
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        if self.config.endswith((".yml", ".yaml")) and not os.path.isfile(self.config):
+            raise ZooConfigError(f"hyperparameter file not found: {self.config}")
+        try:
+            hyperparams, saved_hyperparams = super().read_hyperparameters()
+        except ValueError as error:
+            # No entry for this env id
+            raise ZooConfigError(f"{error}{self._entries_hint()}") from error
+        check_entry(self.algo, ALGOS[self.algo], hyperparams, self._where, n_timesteps_given=self.n_timesteps > 0)
+        return hyperparams, saved_hyperparams
+
+    def _entries_hint(self) -> str:
+        if not self.config.endswith((".yml", ".yaml")):
+            return ""
+        with open(self.config) as file:
+            entries = yaml.safe_load(file) or {}
+        return f"; its entries: {', '.join(entries)} (add one, or pass -conf)"
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, Any, Any]:
+        try:
+            processed = super()._preprocess_hyperparams(hyperparams)
+        except Exception as error:
+            # A wrapper, callback or policy_kwargs string that does not import or evaluate
+            raise ZooConfigError(f"{self._where}: {type(error).__name__}: {error}") from error
+        check_constructor_args(self.algo, ALGOS[self.algo], processed[0], self._where)
+        return processed
+
+    def setup_experiment(self) -> Any:
+        # Folders this run would create: nothing of a run that fails to start is left behind
+        new_folders = [path for path in (self.log_folder, self.log_path, self.save_path) if not os.path.exists(path)]
+        try:
+            return super().setup_experiment()
+        except BaseException:
+            if self.save_path in new_folders:
+                shutil.rmtree(self.save_path, ignore_errors=True)
+            for path in (self.log_path, self.log_folder):
+                if path in new_folders:
+                    # only if empty: a parallel run may have written there since
+                    with contextlib.suppress(OSError):
+                        os.rmdir(path)
+            raise

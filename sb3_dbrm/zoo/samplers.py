@@ -1,0 +1,78 @@
+"""
+Optuna search spaces for DBRM and PNormDBRM (``train -optimize``).
+
+rl-zoo3's DQN sampler cannot be reused: it samples ``target_update_interval``, which DBRM rejects
+(there is no target network), and ``gamma``, which is left out here because the discount is part of
+the problem the residual L_D(f; f) is defined on, not of the learner. Updates stay at one per
+environment step (``gradient_steps = train_freq``), as in the thesis.
+"""
+
+from typing import Any
+
+import optuna
+from torch import nn
+
+NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
+ACTIVATION_FNS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+
+def convert_dbrm_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn a trial's parameters into constructor keyword arguments (also used by ``--trial-id`` to reload a trial).
+
+    :param sampled_params: the trial's ``params``, as suggested by :func:`sample_dbrm_params`
+    :return: hyperparameters for DBRM or PNormDBRM
+    """
+    hyperparams = dict(sampled_params)
+    hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
+    hyperparams["gradient_steps"] = hyperparams["train_freq"]
+    hyperparams["policy_kwargs"] = {
+        "net_arch": NET_ARCHS[hyperparams.pop("net_arch")],
+        "activation_fn": ACTIVATION_FNS[hyperparams.pop("activation_fn")],
+    }
+    return hyperparams
+
+
+def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
+    params = {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
+        # 16 to 256; the thesis's 32 is 2**5
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 4, 8),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+        "activation_fn": trial.suggest_categorical("activation_fn", list(ACTIVATION_FNS)),
+        "train_freq": trial.suggest_int("train_freq", 1, 10),
+        "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 1.0),
+        "exploration_initial_eps": trial.suggest_float("exploration_initial_eps", 0.05, 1.0),
+        "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
+    }
+    trial.set_user_attr("batch_size", 2 ** params["batch_size_pow"])
+    return params
+
+
+def sample_dbrm_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Sampler for DBRM hyperparams: learning rate, batch size, network, train frequency and exploration.
+
+    :param trial: the Optuna trial
+    :param n_actions: size of a continuous action space (unused: DBRM's actions are discrete)
+    :param n_envs: number of parallel environments (unused)
+    :param additional_args: rl-zoo3's extra sampler arguments (unused)
+    :return: hyperparameters for DBRM
+    """
+    return convert_dbrm_params(_suggest_dbrm(trial))
+
+
+def sample_pnorm_dbrm_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Sampler for PNormDBRM hyperparams: DBRM's, plus the norm's exponent p from 2 (DBRM) to 16.
+
+    :param trial: the Optuna trial
+    :param n_actions: size of a continuous action space (unused: the actions are discrete)
+    :param n_envs: number of parallel environments (unused)
+    :param additional_args: rl-zoo3's extra sampler arguments (unused)
+    :return: hyperparameters for PNormDBRM
+    """
+    params = _suggest_dbrm(trial)
+    # The thesis tried p = 6 and p = 10 (Eq. 4.1)
+    params["p"] = trial.suggest_float("p", 2.0, 16.0)
+    return convert_dbrm_params(params)
