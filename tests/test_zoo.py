@@ -1,0 +1,309 @@
+"""The zoo command: rl-zoo3's scripts with dbrm and pnorm_dbrm, run as a user would, for a few hundred steps."""
+
+import argparse
+import importlib.util
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import optuna
+import pytest
+import yaml
+from huggingface_sb3 import EnvironmentName
+from optuna.trial import FixedTrial, TrialState
+from rl_zoo3 import ALGOS
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from torch import nn
+
+from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm.zoo import HYPERPARAMS_DIR, ZooExperimentManager, hyperparams_path
+from sb3_dbrm.zoo.cli import main
+from sb3_dbrm.zoo.samplers import sample_dbrm_params, sample_pnorm_dbrm_params
+from sb3_dbrm.zoo.validation import accepts
+
+# Short runs: learning starts after 100 steps, one thread (the tiny networks run fastest so)
+SHORT = "-n 200 --num-threads 1 --seed 0"
+PARAMS = "-params learning_starts:100"
+
+
+def zoo(command: str, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
+    """Run ``python -m sb3_dbrm.zoo COMMAND`` in ``cwd``, as a user would."""
+    return subprocess.run(
+        [sys.executable, "-m", "sb3_dbrm.zoo", *shlex.split(command)], cwd=cwd, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def ok(result: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return result
+
+
+def saved(path: Path) -> dict:
+    """A config.yml or args.yml that rl-zoo3 wrote (an OrderedDict dumped by PyYAML)."""
+    return dict(yaml.load(path.read_text(), Loader=yaml.UnsafeLoader))
+
+
+def run_dir(logs: Path, algo: str, env_id: str) -> Path:
+    return logs / algo / f"{EnvironmentName(env_id)}_1"
+
+
+def requires(env_id: str) -> pytest.MarkDecorator:
+    return pytest.mark.skipif(env_id not in gym.registry, reason=f"{env_id} is not registered")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """A folder where ``train --algo dbrm --env CartPole-v1`` ran, with evaluations (for enjoy and the plots)."""
+    cwd = tmp_path_factory.mktemp("zoo")
+    ok(zoo(f"train --algo dbrm --env CartPole-v1 {SHORT} --eval-freq 100 --eval-episodes 2 {PARAMS}", cwd))
+    return cwd
+
+
+def test_train_dbrm_uses_the_project_yaml(trained):
+    folder = run_dir(trained / "logs", "dbrm", "CartPole-v1")
+    assert (folder / "CartPole-v1.zip").is_file()
+    assert (folder / "evaluations.npz").is_file()
+    config = saved(folder / "CartPole-v1" / "config.yml")
+    # The thesis's settings from sb3_dbrm/hyperparams/dbrm.yml, and -params on top
+    assert config["loss"] == "squared" and config["batch_size"] == 32 and config["exploration_initial_eps"] == 0.1
+    assert config["learning_starts"] == 100
+    assert "sb3_dbrm.zoo train" in (folder / "CartPole-v1" / "command.txt").read_text()
+
+
+@pytest.mark.parametrize(
+    "algo, env_id, extra",
+    [
+        pytest.param("pnorm_dbrm", "Acrobot-v1", f"{PARAMS} p:6", id="pnorm_dbrm-p6"),
+        pytest.param(
+            "dbrm",
+            "sb3_dbrm/NoisyCartPole-v1",
+            # the workers of a SubprocVecEnv find the noisy ids too
+            f"--env-kwargs noise_level:0.2 --vec-env subproc {PARAMS} n_envs:2",
+            marks=requires("sb3_dbrm/NoisyCartPole-v1"),
+            id="dbrm-noisy-subproc",
+        ),
+        pytest.param(
+            "pnorm_dbrm",
+            "sb3_dbrm/NoisyMountainCar-v0",
+            f"--save-freq 100 -P {PARAMS}",
+            marks=requires("sb3_dbrm/NoisyMountainCar-v0"),
+            id="pnorm_dbrm-noisy-checkpoints",
+        ),
+        # The thesis's Q-learning arm, from this project's dqn.yml
+        pytest.param("dqn", "CartPole-v1", f"-conf {shlex.quote(str(HYPERPARAMS_DIR / 'dqn.yml'))} {PARAMS}", id="dqn-thesis"),
+    ],
+)
+def test_train(algo, env_id, extra, tmp_path):
+    result = ok(zoo(f"train --algo {algo} --env {env_id} {SHORT} --eval-freq -1 {extra}", tmp_path))
+    assert f"Loading hyperparameters from: {hyperparams_path(algo)}" in result.stdout
+    folder = run_dir(tmp_path / "logs", algo, env_id)
+    name = EnvironmentName(env_id)
+    assert (folder / f"{name}.zip").is_file()
+    config = saved(folder / name / "config.yml")
+    args = saved(folder / name / "args.yml")
+    assert config["learning_starts"] == 100
+    if algo == "pnorm_dbrm" and env_id == "Acrobot-v1":
+        assert config["p"] == 6
+    if algo == "dqn":
+        assert config["target_update_interval"] == 500
+    if "--env-kwargs" in extra:
+        assert args["env_kwargs"] == {"noise_level": 0.2}
+        assert "env_kwargs={'noise_level': 0.2}" in result.stdout
+        assert {path.name for path in folder.glob("*.monitor.csv")} == {"0.monitor.csv", "1.monitor.csv"}
+    if "--save-freq" in extra:
+        assert (folder / "rl_model_100_steps.zip").is_file()
+
+
+def test_enjoy(trained):
+    result = ok(zoo("enjoy --algo dbrm --env CartPole-v1 -f logs -n 600 --no-render", trained))
+    assert "CartPole-v1.zip" in result.stdout
+    assert re.search(r"Mean reward: -?[\d.]+", result.stdout)
+
+
+def test_plot_train_saves_a_file(trained):
+    pytest.importorskip("seaborn")  # rl-zoo3's plots need it (its "plots" extra)
+    ok(zoo("plot_train -a dbrm -e CartPole-v1 -f logs -w 1 --savefig figures/train.png", trained))
+    assert (trained / "figures" / "train.png").stat().st_size > 0
+
+
+def test_all_plots_and_record_video(trained, monkeypatch):
+    # In this process: the subprocess runs above already show the command line works
+    pytest.importorskip("seaborn")
+    pytest.importorskip("moviepy")
+    monkeypatch.chdir(trained)
+    assert main(shlex.split("all_plots -a dbrm -e CartPole-v1 -f logs --no-display --savefig figures/eval.png")) == 0
+    assert (trained / "figures" / "eval.png").stat().st_size > 0
+    assert main(shlex.split("record_video --algo dbrm --env CartPole-v1 -f logs -n 20 -o videos")) == 0
+    assert list((trained / "videos").glob("*.mp4"))
+
+
+OPTIMIZE = "-optimize --n-evaluations 1 --eval-episodes 2 --no-optim-plots"
+
+
+def test_optimize_two_trials(tmp_path):
+    command = (
+        f"train --algo pnorm_dbrm --env CartPole-v1 {OPTIMIZE} --n-trials 2 --sampler tpe --pruner median {SHORT} {PARAMS}"
+    )
+    result = ok(zoo(command, tmp_path))
+    finished = re.findall(r"Trial (\d+) finished with value: \S+ and parameters: (\{.*?\})", result.stderr)
+    assert [number for number, _ in finished] == ["0", "1"]
+    for _, params in finished:
+        assert "'p':" in params and "target_update_interval" not in params
+    (report,) = (tmp_path / "logs" / "pnorm_dbrm").glob("report_CartPole-v1_2-trials-200-tpe-median_*.csv")
+    assert len(report.read_text().strip().splitlines()) == 3  # header and two trials
+
+
+def test_two_processes_share_one_sqlite_study(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    command = (
+        f"train --algo dbrm --env CartPole-v1 {OPTIMIZE} --n-trials 1 --storage {shlex.quote(storage)} --study-name shared"
+    )
+    # Started together on a new database: both must find the study (its tables are made only once)
+    workers = [
+        subprocess.Popen(
+            [sys.executable, "-m", "sb3_dbrm.zoo", *shlex.split(f"{command} -n 200 --num-threads 1 --seed {seed} {PARAMS}")],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for seed in (1, 2)
+    ]
+    reported = []
+    for worker in workers:
+        stdout, stderr = worker.communicate(timeout=180)
+        assert worker.returncode == 0, stdout[-3000:] + stderr[-3000:]
+        (number,) = re.findall(r"Trial (\d+) finished", stderr)  # each reports its own trial
+        reported.append(number)
+    assert sorted(reported) == ["0", "1"]
+    study = optuna.load_study(study_name="shared", storage=storage)
+    assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 2
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--algo", "dbrn"), "invalid choice: 'dbrn'"),
+        (("--env", "CartPol-v1"), "env id 'CartPol-v1' is not registered; did you mean 'CartPole-v1'"),
+        (("-params", "target_update_interva:500"), "unknown hyperparameter 'target_update_interva' (did you mean"),
+        (("-params", "batch_size:'32'"), "batch_size='32' is a str, but batch_size takes int"),
+        (("-params", "learning_rate:'5e-4'"), "write !!float 5e-4"),
+        (("-params", "target_update_interval:500"), "DBRM has no target network"),
+        (("-params", "tau:0.5"), "`tau` must be None"),
+        (("-params", "seed:3"), "seed is set by the --seed flag"),
+        (("-params", "policy:'MlpPolicyy'"), "unknown policy 'MlpPolicyy' for dbrm; one of CnnPolicy, MlpPolicy"),
+        (("-params", "policy_kwargs:'dict(activation_fn=nn.Tanhh)'"), "has no attribute 'Tanhh'"),
+        (("--env", "Pendulum-v1"), "Hyperparameters not found for dbrm-Pendulum-v1"),
+        (("-conf", "missing.yml"), "hyperparameter file not found: missing.yml"),
+    ],
+)
+def test_refused_before_anything_is_written(args, message, tmp_path, capsys):
+    argv = ["train", "--algo", "dbrm", "--env", "CartPole-v1", "-f", str(tmp_path / "logs"), *args]
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own refusals exit
+        sys.exit(main(argv))
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
+
+
+def test_refused_entry_in_a_yaml_file(tmp_path, capsys):
+    conf = tmp_path / "mine.yml"
+    conf.write_text("CartPole-v1:\n  policy: MlpPolicy\n  n_timesteps: !!float 1e3\n  learning_rat: !!float 1e-3\n")
+    assert (
+        main(["train", "--algo", "pnorm_dbrm", "--env", "CartPole-v1", "-f", str(tmp_path / "logs"), "-conf", str(conf)]) == 2
+    )
+    error = capsys.readouterr().err
+    assert f"pnorm_dbrm on CartPole-v1 ({conf})" in error
+    assert "unknown hyperparameter 'learning_rat' (did you mean 'learning_rate'?)" in error
+    assert "allowed: batch_size, buffer_size" in error and "p, policy" in error
+    assert not (tmp_path / "logs").exists()
+
+
+def test_refusal_exits_non_zero_from_the_shell(tmp_path):
+    result = zoo("train --algo pnorm_dbrm --env CartPole-v1 -params p:0.5", tmp_path)
+    assert result.returncode == 2
+    assert "sb3-dbrm-zoo train: error:" in result.stderr and "`p` must be a finite number >= 1 (got 0.5)" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "logs").exists()
+
+
+def test_failed_setup_leaves_no_run_folder(tmp_path):
+    logs = tmp_path / "logs"
+    (logs / "dbrm").mkdir(parents=True)
+    with pytest.raises(TypeError, match="bogus"):
+        main(["train", "--algo", "dbrm", "--env", "CartPole-v1", "-f", str(logs), "--env-kwargs", "bogus:1"])
+    assert [path.name for path in logs.iterdir()] == ["dbrm"]  # what was there stays; the new run folder is gone
+    assert not list((logs / "dbrm").iterdir())
+
+
+def test_conf_wins_over_the_project_default(tmp_path):
+    def config(algo: str, conf: str | None) -> str:
+        return ZooExperimentManager(argparse.Namespace(), algo, "CartPole-v1", str(tmp_path), config=conf).config
+
+    assert config("dbrm", None) == str(hyperparams_path("dbrm"))
+    assert config("pnorm_dbrm", "mine.yml") == "mine.yml"
+    # rl-zoo3's own algorithms keep rl-zoo3's files
+    assert Path(config("dqn", None)).parent.parent.name == "rl_zoo3"
+
+
+def test_algorithms_and_search_spaces_are_registered():
+    assert ALGOS["dbrm"] is DBRM and ALGOS["pnorm_dbrm"] is PNormDBRM
+    assert HYPERPARAMS_SAMPLER["dbrm"] is sample_dbrm_params
+    assert HYPERPARAMS_SAMPLER["pnorm_dbrm"] is sample_pnorm_dbrm_params
+
+
+@pytest.mark.parametrize("algo", ["dbrm", "pnorm_dbrm"])
+def test_sampled_hyperparams_build_a_model_and_reload_from_the_trial(algo):
+    params = {
+        "learning_rate": 1e-3,
+        "batch_size_pow": 6,
+        "net_arch": "medium",
+        "activation_fn": "relu",
+        "train_freq": 4,
+        "exploration_fraction": 0.5,
+        "exploration_initial_eps": 1.0,
+        "exploration_final_eps": 0.05,
+    }
+    if algo == "pnorm_dbrm":
+        params["p"] = 6.0
+    trial = FixedTrial(params)
+    hyperparams = HYPERPARAMS_SAMPLER[algo](trial, 0, 1, {})
+    assert trial.user_attrs["batch_size"] == 64
+    assert {"tau", "target_update_interval", "gamma"}.isdisjoint(hyperparams)
+    assert hyperparams["policy_kwargs"] == {"net_arch": [256, 256], "activation_fn": nn.ReLU}
+    assert hyperparams["gradient_steps"] == hyperparams["train_freq"] == 4
+    # --trial-id reloads a trial through the converter: the same hyperparameters
+    assert HYPERPARAMS_CONVERTER[algo](params) == hyperparams
+    model = ALGOS[algo]("MlpPolicy", "CartPole-v1", **hyperparams)
+    assert model.batch_size == 64 and (algo == "dbrm" or model.p == 6.0)
+
+
+def test_accepts_simple_annotations():
+    assert accepts(float, 1) and not accepts(float, "1e-3") and not accepts(int, True)
+    assert accepts(int | tuple[int, str], (4, "step")) and not accepts(int | tuple[int, str], (4, 2))
+    assert accepts(float | None, None) and accepts(dict[str, int] | None, {}) and not accepts(dict | None, [])
+    assert accepts(type[nn.Module], nn.Tanh) and not accepts(type[nn.Module], int)
+
+
+def test_hyperparams_path_command(capsys):
+    assert main(["hyperparams-path", "dqn"]) == 0
+    assert capsys.readouterr().out.strip() == str(HYPERPARAMS_DIR / "dqn.yml")
+    assert main(["hyperparams-path"]) == 0
+    assert capsys.readouterr().out.strip() == str(HYPERPARAMS_DIR)
+
+
+def test_usage(capsys):
+    assert main(["--help"]) == 0
+    assert "hyperparams-path" in capsys.readouterr().out
+    assert main([]) == 2
+    assert main(["trian"]) == 2
+    assert "unknown command 'trian' (did you mean 'train'?)" in capsys.readouterr().err
+
+
+def test_console_script_target_is_importable():
+    # pyproject: sb3-dbrm-zoo = "sb3_dbrm.zoo.cli:main"
+    assert importlib.util.find_spec("sb3_dbrm.zoo.cli") is not None
+    assert callable(main)
