@@ -55,7 +55,7 @@ def env_params(env_ids: tuple[str, ...]) -> list:
 
 
 def test_files_ship_inside_the_package():
-    assert HYPERPARAMS_DIR == Path(__import__("sb3_dbrm").__file__).resolve().parent / "hyperparams"
+    assert Path(__import__("sb3_dbrm").__file__).resolve().parent / "hyperparams" == HYPERPARAMS_DIR
     assert sorted(path.stem for path in HYPERPARAMS_DIR.glob("*.yml")) == sorted(ALGO_NAMES)
     # In a clone of the repository, the top-level hyperparams/ is the same folder
     top_level = Path(__file__).resolve().parent.parent / "hyperparams"
