@@ -69,3 +69,18 @@ def test_all_of():
     assert all_of("both", [yes, yes], "both parts").verdict == REPRODUCED
     assert all_of("both", [yes, no], "both parts").verdict == NOT_REPRODUCED
     assert all_of("both", [yes, maybe], "both parts").verdict == INCONCLUSIVE
+
+
+def test_chain_report_reproduces_the_drift_and_renders(tmp_path):
+    from sb3_dbrm.reports.chain import chain_figure, chain_tables_markdown, chain_verdict, run_chain
+
+    result = run_chain(n_iters=60)
+    verdict = chain_verdict(result)
+    assert verdict.verdict == REPRODUCED
+    assert "L" in result.greedy("dbrm") and result.greedy("q_learning") == "RRRRR"
+    # The rule can fail: with a tolerance no method meets, Q-learning is not "within" it
+    assert chain_verdict(result, tolerance=1e-9).verdict != REPRODUCED
+    markdown = chain_tables_markdown(result)
+    assert "| 60 |" in markdown and "Q-learning" in markdown
+    chain_figure(result, tmp_path / "chain.png")
+    assert (tmp_path / "chain.png").stat().st_size > 10_000

@@ -1,0 +1,127 @@
+"""The chain MDP experiment (thesis Fig. 4.4): Q-tables of DBRM and Q-learning on non-exploratory data."""
+
+import os
+from dataclasses import dataclass
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sb3_dbrm.envs.chain import (
+    GAMMA,
+    LEARNING_RATE,
+    RIGHT,
+    initial_q_table,
+    non_exploratory_dataset,
+    tabular_updates,
+    true_q_table,
+)
+from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, Verdict
+
+METHODS = {"dbrm": "DBRM", "q_learning": "Q-learning"}
+ACTION_NAMES = ("L", "R")
+
+
+@dataclass(frozen=True)
+class ChainResult:
+    """The tables of both methods after each update, and the true Q*."""
+
+    tables: dict[str, np.ndarray]  # method -> (n_iters + 1, n_states, 2)
+    true_q: np.ndarray
+
+    def greedy(self, method: str, iteration: int = -1) -> str:
+        """The greedy policy of a table as a string of actions, one letter per state."""
+        return "".join(ACTION_NAMES[a] for a in self.tables[method][iteration].argmax(axis=1))
+
+    def right_error(self, method: str, iteration: int = -1) -> float:
+        """Largest |Q(s, R) - Q*(s, R)| over states: the error on the actions the data cover."""
+        return float(np.abs(self.tables[method][iteration][:, RIGHT] - self.true_q[:, RIGHT]).max())
+
+
+def run_chain(n_iters: int = 60, lr: float = LEARNING_RATE, gamma: float = GAMMA) -> ChainResult:
+    """
+    Both methods from the same initial table on the same R-only dataset.
+
+    :param n_iters: full-batch updates
+    :param lr: learning rate (the thesis: 0.25)
+    :param gamma: discount factor
+    :return: the tables
+    """
+    dataset, q0 = non_exploratory_dataset(), initial_q_table()
+    tables = {method: tabular_updates(q0, dataset, lr, gamma, n_iters, method=method) for method in METHODS}
+    return ChainResult(tables, true_q_table(gamma))
+
+
+def chain_verdict(result: ChainResult, tolerance: float = 1e-2) -> Verdict:
+    """
+    "DBRM drifts on the chain MDP while Q-learning does not": reproduced when, after the last update,
+    Q-learning's greedy policy is R everywhere with its Q(·, R) within ``tolerance`` of Q*, while DBRM's
+    greedy policy takes L somewhere or its Q(·, R) is off by more than ``tolerance``.
+    """
+    optimal = "R" * result.true_q.shape[0]
+    q_ok = result.greedy("q_learning") == optimal and result.right_error("q_learning") < tolerance
+    dbrm_drifts = result.greedy("dbrm") != optimal or result.right_error("dbrm") >= tolerance
+    verdict = REPRODUCED if q_ok and dbrm_drifts else NOT_REPRODUCED if not dbrm_drifts else INCONCLUSIVE
+    evidence = (
+        f"final greedy policy: DBRM {result.greedy('dbrm')}, Q-learning {result.greedy('q_learning')} "
+        f"(optimal {optimal}); max |Q(s,R) - Q*(s,R)|: DBRM {result.right_error('dbrm'):.3f}, "
+        f"Q-learning {result.right_error('q_learning'):.2g}"
+    )
+    rule = f"Q-learning greedy-optimal with Q(·,R) within {tolerance:g} of Q*, DBRM not"
+    return Verdict("DBRM drifts on the chain MDP while Q-learning does not", rule, verdict, evidence)
+
+
+def chain_tables_markdown(result: ChainResult, iterations: tuple[int, ...] = (0, 1, 2, 5, -1)) -> str:
+    """The Q-tables of both methods at the given iterations, as Markdown."""
+    n_iters = result.tables["dbrm"].shape[0] - 1
+    lines = []
+    for method, name in METHODS.items():
+        lines.append(f"**{name}**\n")
+        header = "| iteration | " + " | ".join(f"s{i} L / R" for i in range(result.true_q.shape[0])) + " | greedy |"
+        lines += [header, "|---" * (result.true_q.shape[0] + 2) + "|"]
+        for iteration in iterations:
+            table = result.tables[method][iteration]
+            cells = " | ".join(f"{left:.2f} / {right:.2f}" for left, right in table)
+            label = n_iters if iteration < 0 else iteration
+            lines.append(f"| {label} | {cells} | {result.greedy(method, iteration)} |")
+        lines.append("")
+    cells = " | ".join(f"{left:.2f} / {right:.2f}" for left, right in result.true_q)
+    lines += ["**Q\\***\n", "| | " + " | ".join(f"s{i}" for i in range(result.true_q.shape[0])) + " |"]
+    lines += ["|---" * (result.true_q.shape[0] + 1) + "|", f"| L / R | {cells} |", ""]
+    return "\n".join(lines)
+
+
+def chain_figure(result: ChainResult, path: str | os.PathLike, iterations: tuple[int, ...] = (0, 1, 2, -1)) -> None:
+    """
+    Thesis Fig. 4.4: the Q-table of each method (rows) after successive updates (columns), with the
+    greedy action of each state boxed and the dashed maximizer links s, a → s', argmax Q(s', ·).
+    """
+    n_iters = result.tables["dbrm"].shape[0] - 1
+    values = np.concatenate([table[list(iterations)].ravel() for table in result.tables.values()])
+    vmax = np.abs(values).max()
+    fig, axes = plt.subplots(len(METHODS), len(iterations), figsize=(3.0 * len(iterations), 2.2 * len(METHODS)))
+    for row, (method, name) in enumerate(METHODS.items()):
+        for col, iteration in enumerate(iterations):
+            ax = axes[row][col]
+            table = result.tables[method][iteration]
+            ax.imshow(table.T, cmap="coolwarm_r", vmin=-vmax, vmax=vmax, aspect="auto")
+            for state, (left, right) in enumerate(table):
+                for action, value in enumerate((left, right)):
+                    greedy = action == table[state].argmax()
+                    weight = "bold" if greedy else "normal"
+                    ax.text(state - 0.1, action, f"{value:.2f}", ha="center", va="center", fontsize=8, weight=weight)
+                # where the next state's max points: the value that enters this state's R residual
+                if state + 1 < table.shape[0]:
+                    target = table[state + 1].argmax()
+                    arrow = dict(arrowstyle="->", ls="--", lw=0.8)
+                    ax.annotate("", (state + 0.75, target), (state + 0.25, RIGHT), arrowprops=arrow)
+            ax.set_xticks(range(table.shape[0]), [f"s{i}" for i in range(table.shape[0])])
+            ax.set_yticks([0, 1], ACTION_NAMES)
+            label = n_iters if iteration < 0 else iteration
+            ax.set_title(f"{name}, update {label}", fontsize=9)
+    fig.suptitle("Chain MDP, R-only data, lr 0.25 (bold: greedy action)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
