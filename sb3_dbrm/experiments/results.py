@@ -1,0 +1,113 @@
+"""
+Tidy results: one row per evaluation of a run, the table the reports read.
+
+Columns: ``sweep, mode, run_id, algo, env, noise_level, seed``, the grid's extra keys (e.g. ``p``),
+``timestep`` (environment steps online, gradient steps offline), ``mc_return, ci_low, ci_high``
+(mean return over the evaluation's episodes and its 95% bootstrap CI), ``ep_length``, ``n_episodes``,
+and ``loss, bellman_residual``: the means of ``train/loss`` and ``train/bellman_residual`` logged to
+TensorBoard since the previous evaluation (empty at the first, before any training). TensorBoard logs
+are read with tbparse.
+"""
+
+import io
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_dbrm.common.evaluation import MonteCarloEvaluation
+from sb3_dbrm.experiments.spec import RunConfig
+from sb3_dbrm.experiments.storage import DONE_FILE, atomic_write_bytes
+
+RESULTS_FILE = "results.csv"
+TRAIN_SCALARS = {"loss": "train/loss", "bellman_residual": "train/bellman_residual"}
+
+
+def read_scalars(tb_dir: str | os.PathLike) -> pd.DataFrame:
+    """
+    The scalars of a run's TensorBoard logs.
+
+    :param tb_dir: the folder holding the run's event files (in subfolders)
+    :return: a frame with columns ``step``, ``tag``, ``value``
+    """
+    from tbparse import SummaryReader
+
+    if not Path(tb_dir).exists():
+        return pd.DataFrame({"step": [], "tag": [], "value": []})
+    scalars = SummaryReader(os.fspath(tb_dir)).scalars
+    return scalars if len(scalars) else pd.DataFrame({"step": [], "tag": [], "value": []})
+
+
+def tidy_rows(
+    run: RunConfig, evaluations: list[tuple[int, MonteCarloEvaluation]], tb_dir: str | os.PathLike
+) -> list[dict[str, Any]]:
+    """
+    One row per evaluation of a run, with the training statistics logged since the previous one.
+
+    :param run: the run
+    :param evaluations: ``(timestep, evaluation)`` pairs, as ``ThesisEvalCallback.evaluations``
+    :param tb_dir: the run's TensorBoard folder
+    :return: the rows
+    """
+    scalars = read_scalars(tb_dir)
+    rows = []
+    previous = -1
+    for timestep, result in evaluations:
+        window = scalars[(scalars["step"] > previous) & (scalars["step"] <= timestep)]
+        row: dict[str, Any] = {
+            "sweep": run.sweep,
+            "mode": run.mode,
+            "run_id": run.run_id,
+            "algo": run.algo,
+            "env": run.env_id,
+            "noise_level": run.noise_level,
+            "seed": run.seed,
+            **run.extra,
+            "timestep": timestep,
+            "mc_return": result.mean,
+            "ci_low": result.ci_low,
+            "ci_high": result.ci_high,
+            "ep_length": float(result.lengths.mean()),
+            "n_episodes": len(result.returns),
+        }
+        for column, tag in TRAIN_SCALARS.items():
+            values = window.loc[window["tag"] == tag, "value"]
+            row[column] = float(values.mean()) if len(values) else np.nan
+        rows.append(row)
+        previous = timestep
+    return rows
+
+
+def write_csv(rows: list[dict[str, Any]] | pd.DataFrame, path: str | os.PathLike) -> None:
+    """
+    Write a table as CSV, atomically.
+
+    :param rows: the rows (or a frame)
+    :param path: destination
+    """
+    frame = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(rows)
+    text = io.StringIO()
+    frame.to_csv(text, index=False)
+    atomic_write_bytes(path, text.getvalue().encode())
+
+
+def collect_results(sweep_folder: str | os.PathLike, run_ids: list[str] | None = None) -> pd.DataFrame:
+    """
+    The tidy results of the finished runs of a sweep, in one frame.
+
+    :param sweep_folder: ``<root>/<sweep name>``
+    :param run_ids: the runs to include (default: every finished run in the folder)
+    :return: their rows (empty if none)
+    """
+    folders = sorted(path for path in Path(sweep_folder).iterdir() if path.is_dir())
+    if run_ids is not None:
+        wanted = set(run_ids)
+        folders = [folder for folder in folders if folder.name in wanted]
+    frames = [
+        pd.read_csv(folder / RESULTS_FILE)
+        for folder in folders
+        if (folder / DONE_FILE).exists() and (folder / RESULTS_FILE).exists()
+    ]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

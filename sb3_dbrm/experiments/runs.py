@@ -1,0 +1,229 @@
+"""
+One task of a sweep, as a worker process runs it: train and evaluate one run, or collect one dataset.
+
+Folder layout under the output root::
+
+    <root>/<sweep name>/<run id>/       one run: config.json, tb/ (TensorBoard), evaluations.npz,
+                                        model.zip, results.csv (tidy, one row per evaluation), done.json
+    <root>/datasets/<dataset id>/       one dataset, shared by the runs (and sweeps) that train on it:
+                                        config.json, dataset.npz, model.zip (the collector), done.json
+"""
+
+import functools
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_dbrm.callbacks import BellmanResidualCallback, ThesisEvalCallback
+from sb3_dbrm.experiments.results import tidy_rows, write_csv
+from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, activation_from_name
+from sb3_dbrm.experiments.storage import (
+    CONFIG_FILE,
+    DONE_FILE,
+    atomic_save_model,
+    atomic_write_bytes,
+    atomic_write_json,
+    is_done,
+    read_json,
+    task_lock,
+    wipe,
+)
+from sb3_dbrm.offline import TransitionDataset, collect_dataset, train_offline
+
+DATASETS_FOLDER = "datasets"
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """
+    What became of one task.
+
+    :param kind: ``run`` or ``dataset``
+    :param task_id: the run or dataset id
+    :param status: ``done`` (finished now), ``skipped`` (finished before), ``busy`` (another runner holds it)
+        or ``failed``
+    :param seconds: wall-clock time of this attempt
+    :param summary: the task's summary (a run's final evaluation; a dataset's size)
+    :param error: the error, when failed
+    """
+
+    kind: str
+    task_id: str
+    status: str
+    seconds: float = 0.0
+    summary: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+def run_folder(root: str | os.PathLike, run: RunConfig) -> Path:
+    """The folder of a run."""
+    return Path(root) / run.sweep / run.run_id
+
+
+def dataset_folder(root: str | os.PathLike, dataset: DatasetConfig) -> Path:
+    """The folder of a dataset."""
+    return Path(root) / DATASETS_FOLDER / dataset.dataset_id
+
+
+def make_env(env_id: str, noise_level: float = 0.0, max_episode_steps: int | None = None) -> gym.Env:
+    """
+    The environment of a run: ``env_id``, with transition noise when ``noise_level > 0`` (thesis Section 4.2).
+
+    :param env_id: registered environment id
+    :param noise_level: probability of executing a uniformly random action instead of the agent's
+    :param max_episode_steps: replace the environment's time limit (``None``: keep it)
+    :return: the environment
+    """
+    env = gym.make(env_id) if max_episode_steps is None else gym.make(env_id, max_episode_steps=max_episode_steps)
+    if noise_level > 0:
+        from sb3_dbrm.wrappers import RandomActionWrapper
+
+        env = RandomActionWrapper(env, noise_level)
+    return env
+
+
+def build_model(algo: str, hyperparams: dict[str, Any], env_id: str, noise_level: float, seed: int, tensorboard_log: Path):
+    """
+    The algorithm of a run, on a single seeded (Monitor-wrapped) environment.
+
+    :param algo: a key of :data:`~sb3_dbrm.experiments.spec.ALGORITHMS`
+    :param hyperparams: the spec's keyword arguments (``policy`` among them; activation names resolved here)
+    :param env_id: environment id
+    :param noise_level: transition noise
+    :param seed: seed of the model and its environment
+    :param tensorboard_log: TensorBoard folder
+    :return: the model
+    """
+    kwargs = dict(hyperparams)
+    policy = kwargs.pop("policy", "MlpPolicy")
+    if "policy_kwargs" in kwargs:
+        policy_kwargs = dict(kwargs["policy_kwargs"])
+        if "activation_fn" in policy_kwargs:
+            policy_kwargs["activation_fn"] = activation_from_name(str(policy_kwargs["activation_fn"]))
+        kwargs["policy_kwargs"] = policy_kwargs
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    env = make_vec_env(functools.partial(make_env, env_id, noise_level), n_envs=1, seed=seed)
+    return ALGORITHMS[algo](policy, env, seed=seed, tensorboard_log=str(tensorboard_log), verbose=0, **kwargs)
+
+
+def _attempt(kind: str, task_id: str, folder: Path, config: dict[str, Any], work: Any, blocking: bool = False) -> Outcome:
+    """Run ``work(folder)`` under the folder's lock unless finished or held elsewhere; mark it done last."""
+    start = time.perf_counter()
+    th.set_num_threads(1)  # one core per task: the pool runs one task per core
+    with task_lock(folder, blocking) as held:
+        if not held:
+            return Outcome(kind, task_id, "busy")
+        if is_done(folder):
+            return Outcome(kind, task_id, "skipped", summary=read_json(folder / DONE_FILE).get("summary", {}))
+        wipe(folder)  # what a killed attempt left
+        atomic_write_json(folder / CONFIG_FILE, config)
+        try:
+            summary = work(folder)
+        except Exception as error:
+            atomic_write_bytes(folder / "error.txt", traceback.format_exc().encode())
+            return Outcome(kind, task_id, "failed", time.perf_counter() - start, error=f"{type(error).__name__}: {error}")
+        seconds = time.perf_counter() - start
+        done = {"summary": summary, "seconds": seconds, "host": socket.gethostname(), "pid": os.getpid()}
+        done["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        atomic_write_json(folder / DONE_FILE, done)
+    return Outcome(kind, task_id, "done", seconds, summary)
+
+
+def execute_run(run: RunConfig, root: str) -> Outcome:
+    """
+    Train and evaluate one run in its folder, unless it is finished or another runner holds it.
+
+    :param run: the run
+    :param root: the output root
+    :return: the outcome
+    """
+    return _attempt("run", run.run_id, run_folder(root, run), run.to_dict(), functools.partial(_train, run, root))
+
+
+def execute_dataset(dataset: DatasetConfig, root: str, wait: bool = False) -> Outcome:
+    """
+    Collect one dataset in its folder, unless it is there already or another runner is collecting it.
+
+    :param dataset: the dataset
+    :param root: the output root
+    :param wait: if another runner is collecting it, wait for it (and collect it if that runner failed)
+    :return: the outcome
+    """
+    folder = dataset_folder(root, dataset)
+    work = functools.partial(_collect, dataset)
+    return _attempt("dataset", dataset.dataset_id, folder, dataset.to_dict(), work, blocking=wait)
+
+
+def load_dataset(dataset: DatasetConfig, root: str) -> TransitionDataset:
+    """
+    The dataset, collected here if no runner has (waiting for one that is collecting it).
+
+    :param dataset: the dataset
+    :param root: the output root
+    :return: the transitions
+    """
+    folder = dataset_folder(root, dataset)
+    if not is_done(folder):
+        outcome = execute_dataset(dataset, root, wait=True)
+        if outcome.status == "failed":
+            raise RuntimeError(f"collecting dataset {dataset.dataset_id} failed: {outcome.error}")
+    return TransitionDataset.load(folder / "dataset.npz")
+
+
+def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
+    model = build_model(run.algo, run.hyperparams, run.env_id, run.noise_level, run.seed, folder / "tb")
+    eval_env = functools.partial(
+        make_env, run.env_id, run.noise_level, run.eval_max_episode_steps if run.eval_replace_time_limit else None
+    )
+    evaluation = ThesisEvalCallback(
+        eval_env,
+        n_evals=run.n_evals,
+        n_episodes=run.eval_episodes,
+        epsilon=run.eval_epsilon,
+        max_episode_steps=run.eval_max_episode_steps,
+        seed=run.seed,
+        log_path=folder / "evaluations.npz",
+    )
+    callbacks = [evaluation]
+    if run.algo == "dqn":
+        callbacks.append(BellmanResidualCallback())  # train/bellman_residual, as DBRM logs it
+    if run.mode == "online":
+        # training statistics dumped at every episode's end: the finest curves for the reports to smooth
+        model.learn(run.n_timesteps, callback=callbacks, log_interval=1)
+    else:
+        assert run.dataset is not None
+        # at least one log dump between evaluations, so that each has its training statistics
+        log_interval = max(1, min(1_000, run.n_timesteps // (run.n_evals - 1)))
+        dataset = load_dataset(run.dataset, root)
+        train_offline(model, dataset, run.n_timesteps, callback=callbacks, log_interval=log_interval)
+    evaluation.evaluator.close()  # type: ignore[union-attr]
+    model.logger.close()
+    atomic_save_model(model, folder / "model.zip")
+    rows = tidy_rows(run, evaluation.evaluations, folder / "tb")
+    write_csv(rows, folder / "results.csv")
+    last = rows[-1]
+    return {key: last[key] for key in ("timestep", "mc_return", "ci_low", "ci_high")}
+
+
+def _collect(dataset: DatasetConfig, folder: Path) -> dict[str, Any]:
+    model = build_model(dataset.algo, dataset.hyperparams, dataset.env_id, dataset.noise_level, dataset.seed, folder / "tb")
+    metadata = {"noise_level": dataset.noise_level, "dataset_config": dataset.to_dict()}
+    if dataset.policy == "learning":
+        transitions = collect_dataset(model, dataset.n_steps, learn=True, seed=dataset.seed, metadata=metadata)
+    else:
+        model.learn(dataset.train_timesteps)
+        transitions = collect_dataset(
+            model, dataset.n_steps, random_action_prob=dataset.random_action_prob, seed=dataset.seed, metadata=metadata
+        )
+    transitions.save(folder / "dataset.npz")
+    atomic_save_model(model, folder / "model.zip")
+    return {"n_steps": len(transitions), "n_episodes": transitions.metadata["n_episodes"]}

@@ -1,0 +1,242 @@
+"""
+``python -m sb3_dbrm run SPEC``: run a sweep's grid in parallel, resumably.
+
+Each run works in its own folder under a lock and marks itself done last, so a finished run is never
+redone, a sweep killed and restarted with the same command redoes only its unfinished runs, and runners
+sharing an output folder split the runs between them. Offline sweeps collect their datasets first (each
+once, shared by the runs that train on it), then train. See ``docs/experiments.md``.
+"""
+
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
+from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
+from sb3_dbrm.experiments.spec import RunConfig, SpecError, SweepSpec, load_spec
+from sb3_dbrm.experiments.storage import CONFIG_FILE, atomic_write_bytes, is_done, read_json
+
+EXECUTORS = ("process", "ray")
+
+
+@dataclass(frozen=True)
+class SweepReport:
+    """
+    What a sweep did.
+
+    :param outcomes: one per task run now (runs finished before are counted in ``n_skipped``)
+    :param n_skipped: runs already finished before this sweep started
+    :param results_path: the sweep's tidy results (all its finished runs)
+    """
+
+    outcomes: list[Outcome]
+    n_skipped: int
+    results_path: Path
+
+    @property
+    def failed(self) -> list[Outcome]:
+        """The tasks that failed."""
+        return [outcome for outcome in self.outcomes if outcome.status == "failed"]
+
+
+def check_existing_runs(spec: SweepSpec, root: str | os.PathLike) -> None:
+    """
+    Refuse a spec whose finished runs in ``root`` were made with a different configuration.
+
+    :param spec: the spec
+    :param root: the output root
+    :raises SpecError: naming the run and the keys that differ
+    """
+    for run in spec.runs:
+        folder = run_folder(root, run)
+        if not is_done(folder) or not (folder / CONFIG_FILE).exists():
+            continue
+        existing = read_json(folder / CONFIG_FILE)
+        wanted = json.loads(json.dumps(run.to_dict(), default=str))
+        if existing != wanted:
+            changed = sorted(key for key in set(existing) | set(wanted) if existing.get(key) != wanted.get(key))
+            raise SpecError(
+                f"{folder} is a finished run made with another configuration (differs in: {', '.join(changed)}); "
+                "give the sweep another name or use another --out"
+            )
+
+
+Map = Callable[[Callable[[Any, str], Outcome], list[Any], str], Iterator[Outcome]]
+
+
+@contextmanager
+def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]:
+    """A ``map(function, tasks, root)`` yielding ``function(task, root)`` outcomes as they finish."""
+    if executor == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            if address is None:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+
+        def ray_map(function: Callable[[Any, str], Outcome], tasks: list[Any], root: str) -> Iterator[Outcome]:
+            remote = ray.remote(num_cpus=1)(function)
+            pending = [remote.remote(task, root) for task in tasks]
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(ready[0])
+
+        yield ray_map
+    elif workers == 1:
+        yield lambda function, tasks, root: (function(task, root) for task in tasks)
+    else:
+        # spawn: workers start clean, without the parent's torch threads; one pool for every phase
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+
+            def pool_map(function: Callable[[Any, str], Outcome], tasks: list[Any], root: str) -> Iterator[Outcome]:
+                futures = [pool.submit(function, task, root) for task in tasks]
+                for future in as_completed(futures):
+                    yield future.result()
+
+            yield pool_map
+
+
+def _describe(outcome: Outcome) -> str:
+    text = f"{outcome.status:<7} {outcome.kind} {outcome.task_id}"
+    if outcome.status == "done" and outcome.kind == "run":
+        summary = outcome.summary
+        text += f": return {summary['mc_return']:.1f} [{summary['ci_low']:.1f}, {summary['ci_high']:.1f}]"
+        text += f" at {summary['timestep']} steps"
+    elif outcome.status == "done":
+        text += f": {outcome.summary['n_steps']} transitions, {outcome.summary['n_episodes']} episodes"
+    elif outcome.status == "busy":
+        text += ": another runner holds it"
+    elif outcome.status == "failed":
+        text += f": {outcome.error}"
+    if outcome.seconds:
+        text += f" ({outcome.seconds:.1f}s)"
+    return text
+
+
+def run_sweep(
+    spec: SweepSpec,
+    root: str | os.PathLike,
+    workers: int = 1,
+    executor: str = "process",
+    address: str | None = None,
+    progress: bool = True,
+) -> SweepReport:
+    """
+    Run the spec's unfinished runs (and the datasets they need), then write the sweep's tidy results.
+
+    :param spec: the parsed spec (:func:`~sb3_dbrm.experiments.spec.load_spec`)
+    :param root: the output root; the sweep writes to ``<root>/<name>`` (and ``<root>/datasets``)
+    :param workers: parallel tasks (local processes; with Ray, the CPUs of a local Ray instance)
+    :param executor: ``process`` (a local process pool) or ``ray``
+    :param address: with Ray, the cluster's address (``auto`` or ``HOST:PORT``); ``None`` starts a local instance
+    :param progress: show a progress bar over the tasks and one line per finished task
+    :return: the report
+    """
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    if executor not in EXECUTORS:
+        raise ValueError(f"`executor` must be one of {EXECUTORS} (got {executor!r})")
+    if workers < 1:
+        raise ValueError(f"`workers` must be >= 1 (got {workers})")
+    check_existing_runs(spec, root)
+    root = os.path.abspath(root)  # workers (and Ray nodes) may run elsewhere
+    sweep_folder = Path(root) / spec.name
+    sweep_folder.mkdir(parents=True, exist_ok=True)
+    import yaml
+
+    atomic_write_bytes(sweep_folder / "spec.yml", yaml.safe_dump(spec.raw, sort_keys=False).encode())
+
+    pending_runs: list[RunConfig] = [run for run in spec.runs if not is_done(run_folder(root, run))]
+    n_skipped = len(spec.runs) - len(pending_runs)
+    needed = {run.dataset.dataset_id: run.dataset for run in pending_runs if run.dataset is not None}
+    pending_datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
+
+    console = Console(stderr=True, quiet=not progress, soft_wrap=True)
+    console.print(
+        f"sweep {spec.name}: {len(spec.runs)} runs, {n_skipped} finished before, {len(pending_runs)} to run"
+        + (f", {len(pending_datasets)} datasets to collect" if pending_datasets else "")
+        + f" ({executor}, {workers} workers) -> {sweep_folder}"
+    )
+    outcomes: list[Outcome] = []
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    n_tasks = len(pending_runs) + len(pending_datasets)
+    with (
+        # nothing to run: no pool (nor Ray) to start
+        _executor(executor if n_tasks else "process", min(workers, max(n_tasks, 1)), address) as pool_map,
+        Progress(*columns, console=console, transient=False, disable=not progress) as bar,
+    ):
+        task = bar.add_task(spec.name, total=n_tasks)
+
+        def record(stream: Iterable[Outcome]) -> None:
+            for outcome in stream:
+                outcomes.append(outcome)
+                bar.advance(task)
+                bar.console.print(f"[{len(outcomes)}/{n_tasks}] {_describe(outcome)}")
+
+        # Datasets first: the runs that share one then start together instead of waiting on its lock
+        record(pool_map(execute_dataset, pending_datasets, root))
+        failed = {o.task_id for o in outcomes if o.kind == "dataset" and o.status == "failed"}
+        runnable = [run for run in pending_runs if run.dataset is None or run.dataset.dataset_id not in failed]
+        record(
+            Outcome("run", run.run_id, "failed", error=f"its dataset {run.dataset.dataset_id} failed")
+            for run in pending_runs
+            if run.dataset is not None and run.dataset.dataset_id in failed
+        )
+        record(pool_map(execute_run, runnable, root))
+
+    results_path = sweep_folder / RESULTS_FILE
+    write_csv(collect_results(sweep_folder, [run.run_id for run in spec.runs]), results_path)
+    counts = {status: sum(o.status == status for o in outcomes) for status in ("done", "skipped", "busy", "failed")}
+    console.print(
+        f"sweep {spec.name}: {counts['done']} done, {counts['skipped'] + n_skipped} finished before, "
+        f"{counts['busy']} held by another runner, {counts['failed']} failed; results in {results_path}"
+    )
+    return SweepReport(outcomes, n_skipped, results_path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    Command line: ``python -m sb3_dbrm run SPEC [--out DIR] [--workers N] [--executor process|ray] [--address A]``.
+
+    :param argv: arguments (without the command)
+    :return: exit status: 0 when every run finished, 1 when some failed, 2 for a bad spec or arguments
+    """
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_dbrm run",
+        description="Run a sweep's grid of runs in parallel, resumably (see docs/experiments.md).",
+    )
+    parser.add_argument("spec", help="the sweep's YAML spec")
+    parser.add_argument("--out", default="results", help="output root (default: results)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: CPU count)")
+    parser.add_argument("--executor", choices=EXECUTORS, default="process", help="local process pool (default) or Ray")
+    parser.add_argument("--address", default=None, help="Ray cluster address, auto or HOST:PORT (default: a local Ray)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar nor per-run lines")
+    args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1 (got {args.workers})")
+    if args.address is not None and args.executor != "ray":
+        parser.error("--address is for --executor ray")
+    if args.executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            print("error: --executor ray needs Ray: pip install 'sb3-dbrm[ray]'", file=sys.stderr)
+            return 2
+    try:
+        spec = load_spec(args.spec)
+        report = run_sweep(spec, args.out, args.workers, args.executor, args.address, progress=not args.no_progress)
+    except SpecError as error:  # raised before anything is written
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 1 if report.failed else 0

@@ -1,0 +1,243 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+from sb3_dbrm import DBRM
+from sb3_dbrm.experiments import SpecError, load_spec, parse_spec, run_sweep
+from sb3_dbrm.experiments.runs import make_env
+from sb3_dbrm.experiments.storage import task_lock
+from sb3_dbrm.experiments.sweep import main
+
+SPECS = Path(__file__).parent.parent / "sb3_dbrm" / "experiments" / "specs"
+TINY = dict(learning_starts=50, buffer_size=1_000)
+
+
+def tiny_spec(**changes) -> dict:
+    spec = {
+        "name": "tiny",
+        "n_timesteps": 150,
+        "n_evals": 3,
+        "eval_episodes": 3,
+        "grid": {"algo": ["dqn", "dbrm"], "env": ["CartPole-v1"], "seed": [0]},
+        "hyperparams": {"dqn": {**TINY, "target_update_interval": 50, "train_freq": 1}, "dbrm": TINY},
+    }
+    spec.update(changes)
+    return spec
+
+
+def write_spec(path: Path, spec: dict) -> Path:
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def done_runs(out: Path, name: str = "tiny") -> dict[str, dict]:
+    return {
+        run.name: json.loads((run / "done.json").read_text())
+        for run in (out / name).glob("*/")
+        if (run / "done.json").exists()
+    }
+
+
+BAD_SPECS = [
+    (
+        {"grid": {"algo": ["dqn", "ppo"], "env": ["CartPole-v1"]}},
+        "grid.algo: unknown algorithm 'ppo'; allowed values: dqn, dbrm",
+    ),
+    (
+        {"grid": {"algo": ["dqn"], "env": ["CartPol-v1"]}},
+        "grid.env: unknown environment 'CartPol-v1' (did you mean CartPole-v1",
+    ),
+    ({"grid": {"algo": ["dqn"], "env": ["Pendulum-v1"]}}, "need Discrete actions"),
+    ({"grid": {"algo": ["dqn"], "env": ["CartPole-v1"], "seed": []}}, "grid.seed: empty list"),
+    ({"grid": {"algo": ["dqn"], "env": ["CartPole-v1"], "seed": ["one"]}}, "grid.seed: expected non-negative integers"),
+    ({"grid": {"algo": ["dbrm"], "env": ["CartPole-v1"], "p": [6]}}, "grid.p: not a hyperparameter of dbrm"),
+    ({"n_timesteps": "100"}, "n_timesteps: expected an integer >= 1, got '100'"),
+    ({"n_evals": 1}, "n_evals: expected an integer >= 2"),
+    ({"eval_episodes": 2.5}, "eval_episodes: expected an integer >= 1"),
+    ({"mode": "batch"}, "mode: unknown mode 'batch'; allowed values: online, offline"),
+    ({"mode": "offline"}, "dataset: missing"),
+    ({"dataset": {"n_steps": 10}}, "dataset: only for mode: offline"),
+    ({"hyperparams": {"dqn": {"learning_rate": "fast"}}}, "hyperparams.dqn.learning_rate: expected"),
+    ({"hyperparams": {"dqn": {"lr": 0.1}}}, "hyperparams.dqn: unknown hyperparameter 'lr' for dqn; allowed keys: policy,"),
+    ({"hyperparams": {"dbrm": {"policy_kwargs": {"activation_fn": "swish"}}}}, "activation_fn: unknown activation 'swish'"),
+    ({"hyperparams": {"a2c": {}}}, "hyperparams: unknown algorithm 'a2c'"),
+    ({"epochs": 3}, "spec: unknown key 'epochs'; allowed keys: name, mode, n_timesteps"),
+    ({"name": False}, "YAML reads a bare on/off/yes/no as a boolean"),
+]
+
+
+@pytest.mark.parametrize("changes, message", BAD_SPECS)
+def test_bad_spec_fails_before_anything_runs(changes, message, tmp_path, capsys):
+    spec = write_spec(tmp_path / "spec.yml", tiny_spec(**changes))
+    assert main([str(spec), "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_offline_dataset_settings_are_checked():
+    with pytest.raises(SpecError, match=r"dataset\.policy: unknown policy 'greedy'; allowed values: learning, trained"):
+        parse_spec(tiny_spec(mode="offline", dataset={"n_steps": 10, "policy": "greedy"}))
+    with pytest.raises(SpecError, match="policy: trained needs train_timesteps"):
+        parse_spec(tiny_spec(mode="offline", dataset={"n_steps": 10, "policy": "trained", "random_action_prob": 0.6}))
+
+
+@pytest.mark.parametrize("path", sorted(SPECS.glob("*.yml")), ids=lambda path: path.stem)
+def test_example_specs_parse(path):
+    spec = load_spec(path)
+    assert spec.runs and spec.name == path.stem
+
+
+def test_grid_expansion():
+    spec = parse_spec(
+        tiny_spec(
+            grid={"algo": ["pnorm_dbrm"], "env": ["CartPole-v1", "Acrobot-v1"], "seed": [0, 1], "p": [6, 10]},
+            n_timesteps={"CartPole-v1": 100, "Acrobot-v1": 200},
+            hyperparams={"pnorm_dbrm": {"learning_starts": 10}},
+        )
+    )
+    assert len(spec.runs) == 8
+    run = spec.runs[-1]
+    assert (run.env_id, run.seed, run.hyperparams, run.n_timesteps) == ("Acrobot-v1", 1, {"learning_starts": 10, "p": 10}, 200)
+    assert run.run_id == "pnorm_dbrm_Acrobot-v1_noise0.0_seed1_p10"
+
+
+def test_online_sweep_writes_tidy_results_and_never_redoes_a_run(tmp_path):
+    spec = parse_spec(tiny_spec())
+    report = run_sweep(spec, tmp_path, progress=False)
+    assert [outcome.status for outcome in report.outcomes] == ["done", "done"]
+    results = pd.read_csv(report.results_path)
+    assert len(results) == 2 * 3
+    expected = ["algo", "env", "noise_level", "seed", "timestep", "mc_return", "ci_low", "ci_high", "loss", "bellman_residual"]
+    assert set(expected) <= set(results.columns)
+    assert results.groupby("algo")["timestep"].apply(list).to_dict() == {"dbrm": [0, 75, 150], "dqn": [0, 75, 150]}
+    # DQN's residual through BellmanResidualCallback; the first evaluation comes before any training
+    last = results[results["timestep"] == 150]
+    assert last["loss"].notna().all() and last["bellman_residual"].notna().all()
+    assert results.loc[results["timestep"] == 0, "loss"].isna().all()
+    run_dir = tmp_path / "tiny" / "dbrm_CartPole-v1_noise0.0_seed0"
+    assert DBRM.load(run_dir / "model.zip").num_timesteps == 150
+    assert list((run_dir / "tb").iterdir())
+
+    before = done_runs(tmp_path)
+    again = run_sweep(spec, tmp_path, progress=False)
+    assert again.outcomes == [] and again.n_skipped == 2
+    assert done_runs(tmp_path) == before
+    # a finished run made with other settings is not silently reused
+    changed = tiny_spec(hyperparams={"dqn": {**TINY, "target_update_interval": 60, "train_freq": 1}, "dbrm": TINY})
+    with pytest.raises(SpecError, match="another configuration"):
+        run_sweep(parse_spec(changed), tmp_path, progress=False)
+
+
+def test_offline_sweep_collects_each_dataset_once(tmp_path):
+    spec = tiny_spec(
+        name="off",
+        mode="offline",
+        n_timesteps=60,
+        grid={"algo": ["dqn", "dbrm"], "env": ["CartPole-v1"], "seed": [0]},
+        dataset={"n_steps": 200, "hyperparams": TINY},
+    )
+    report = run_sweep(parse_spec(spec), tmp_path, progress=False)
+    assert sorted((outcome.kind, outcome.status) for outcome in report.outcomes) == [
+        ("dataset", "done"),
+        ("run", "done"),
+        ("run", "done"),
+    ]
+    (dataset_dir,) = (tmp_path / "datasets").iterdir()
+    assert json.loads((dataset_dir / "done.json").read_text())["summary"]["n_steps"] == 200
+    results = pd.read_csv(report.results_path)
+    assert set(results["timestep"]) == {0, 30, 60} and set(results["mode"]) == {"offline"}
+
+
+def test_noise_level_wraps_the_env(tmp_path):
+    from sb3_dbrm.wrappers import RandomActionWrapper
+
+    env = make_env("CartPole-v1", 0.2)
+    assert isinstance(env, RandomActionWrapper) and env.noise_level == 0.2
+    assert not isinstance(make_env("CartPole-v1", 0.0), RandomActionWrapper)
+    spec = tiny_spec(grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "noise_level": [0.3]})
+    report = run_sweep(parse_spec(spec), tmp_path, progress=False)
+    assert set(pd.read_csv(report.results_path)["noise_level"]) == {0.3}
+
+
+def test_lock_is_released_when_its_holder_dies(tmp_path):
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+            "fcntl.lockf(fd, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(60)",
+            str(tmp_path / "lock"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert holder.stdout.readline().strip() == "locked"
+    with task_lock(tmp_path) as held:
+        assert not held
+    holder.kill()
+    holder.wait()
+    with task_lock(tmp_path) as held:
+        assert held
+
+
+def _cli(spec: Path, out: Path) -> list[str]:
+    return [sys.executable, "-m", "sb3_dbrm", "run", str(spec), "--out", str(out), "--workers", "1"]
+
+
+def test_killed_sweep_restarts_where_it_stopped(tmp_path):
+    spec = write_spec(
+        tmp_path / "spec.yml", tiny_spec(grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": list(range(6))})
+    )
+    out = tmp_path / "out"
+    first = subprocess.Popen(_cli(spec, out), start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not done_runs(out) and time.monotonic() < deadline and first.poll() is None:
+        time.sleep(0.02)
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait()
+    finished = done_runs(out)
+    assert 1 <= len(finished) < 6, "the sweep should be killed mid-grid"
+
+    second = subprocess.run(_cli(spec, out), capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stderr
+    assert f"{len(finished)} finished before" in second.stderr
+    after = done_runs(out)
+    assert len(after) == 6
+    assert {run: after[run] for run in finished} == finished  # completed runs not redone
+    for run in (out / "tiny").glob("*/"):
+        assert [path.name for path in (run / "tb").iterdir()] == ["DBRM_1"]  # the interrupted run restarted clean
+    assert len(pd.read_csv(out / "tiny" / "results.csv")) == 6 * 3
+
+
+def test_two_runners_share_the_grid(tmp_path):
+    spec = write_spec(
+        tmp_path / "spec.yml", tiny_spec(grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": list(range(4))})
+    )
+    out = tmp_path / "out"
+    runners = [
+        subprocess.Popen(_cli(spec, out), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True) for _ in range(2)
+    ]
+    logs = [runner.communicate(timeout=300)[1] for runner in runners]
+    assert [runner.returncode for runner in runners] == [0, 0], logs
+    done_by = [{line.split()[3] for line in log.splitlines() if line.split()[1:3] == ["done", "run"]} for log in logs]
+    assert not done_by[0] & done_by[1]  # no run done twice
+    assert len(done_by[0] | done_by[1]) == len(done_runs(out)) == 4
+
+
+def test_ray_executor(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        report = run_sweep(parse_spec(tiny_spec()), tmp_path, executor="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert [outcome.status for outcome in report.outcomes] == ["done", "done"]
+    assert len(pd.read_csv(report.results_path)) == 2 * 3
