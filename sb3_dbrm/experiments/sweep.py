@@ -21,7 +21,7 @@ from typing import Any
 
 from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
-from sb3_dbrm.experiments.spec import RunConfig, SpecError, SweepSpec, load_spec
+from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig, SpecError, SweepSpec, load_spec
 from sb3_dbrm.experiments.storage import CONFIG_FILE, atomic_write_bytes, is_done, read_json
 
 EXECUTORS = ("process", "ray")
@@ -69,6 +69,13 @@ def check_existing_runs(spec: SweepSpec, root: str | os.PathLike) -> None:
             )
 
 
+def _lost(task: RunConfig | DatasetConfig, error: Exception) -> Outcome:
+    """The outcome of a task whose worker process died."""
+    if isinstance(task, RunConfig):
+        return Outcome("run", task.run_id, "failed", error=f"worker lost: {type(error).__name__}: {error}")
+    return Outcome("dataset", task.dataset_id, "failed", error=f"worker lost: {type(error).__name__}: {error}")
+
+
 Map = Callable[[Callable[[Any, str], Outcome], list[Any], str], Iterator[Outcome]]
 
 
@@ -78,7 +85,8 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]
     if executor == "ray":
         import ray
 
-        if not ray.is_initialized():
+        started_here = not ray.is_initialized()
+        if started_here:
             if address is None:
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
             else:
@@ -86,12 +94,20 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]
 
         def ray_map(function: Callable[[Any, str], Outcome], tasks: list[Any], root: str) -> Iterator[Outcome]:
             remote = ray.remote(num_cpus=1)(function)
-            pending = [remote.remote(task, root) for task in tasks]
+            pending = {remote.remote(task, root): task for task in tasks}
             while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
-                yield ray.get(ready[0])
+                (ready,), _ = ray.wait(list(pending), num_returns=1)
+                task = pending.pop(ready)
+                try:
+                    yield ray.get(ready)
+                except Exception as error:  # the worker died (a task's own errors come back as outcomes)
+                    yield _lost(task, error)
 
-        yield ray_map
+        try:
+            yield ray_map
+        finally:
+            if started_here:
+                ray.shutdown()
     elif workers == 1:
         yield lambda function, tasks, root: (function(task, root) for task in tasks)
     else:
@@ -99,9 +115,12 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
 
             def pool_map(function: Callable[[Any, str], Outcome], tasks: list[Any], root: str) -> Iterator[Outcome]:
-                futures = [pool.submit(function, task, root) for task in tasks]
+                futures = {pool.submit(function, task, root): task for task in tasks}
                 for future in as_completed(futures):
-                    yield future.result()
+                    try:
+                        yield future.result()
+                    except Exception as error:  # the worker died (a task's own errors come back as outcomes)
+                        yield _lost(futures[future], error)
 
             yield pool_map
 
