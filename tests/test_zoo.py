@@ -222,6 +222,14 @@ def test_refused_entry_in_a_yaml_file(tmp_path, capsys):
     assert not (tmp_path / "logs").exists()
 
 
+def test_refused_search_creates_no_study(tmp_path, capsys):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    argv = ["train", "--algo", "dbrm", "-optimize", "--storage", storage, "-f", str(tmp_path / "logs"), "-params", "tau:1.0"]
+    assert main(argv) == 2
+    assert "`tau` must be None" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_refusal_exits_non_zero_from_the_shell(tmp_path):
     result = zoo("train --algo pnorm_dbrm --env CartPole-v1 -params p:0.5", tmp_path)
     assert result.returncode == 2

@@ -10,11 +10,9 @@ import argparse
 import contextlib
 import difflib
 import importlib
-import random
 import re
 import runpy
 import sys
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -78,31 +76,6 @@ def _check_env(args: list[str]) -> None:
     raise ZooConfigError(message)
 
 
-def _prepare_storage(args: list[str], attempts: int = 5) -> None:
-    """
-    Create the tables of an Optuna database given with ``--storage`` before rl-zoo3 opens it.
-
-    Workers started at the same time on a new database race to create them, and all but one fail
-    (a unique-constraint error); here the losers wait and find the tables made.
-    """
-    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
-    parser.add_argument("--storage")
-    storage = parser.parse_known_args(args)[0].storage
-    if storage is None or storage.endswith(".log"):  # rl-zoo3 opens a .log path as a journal file
-        return
-    import optuna
-    import sqlalchemy.exc
-
-    for attempt in range(attempts):
-        try:
-            optuna.storages.RDBStorage(storage)
-            return
-        except sqlalchemy.exc.SQLAlchemyError:
-            if attempt == attempts - 1:
-                raise
-            time.sleep(0.5 + random.random())
-
-
 def train(args: list[str]) -> int:
     """rl-zoo3's ``train``, with :class:`~sb3_dbrm.zoo.exp_manager.ZooExperimentManager`."""
     import rl_zoo3.train
@@ -110,7 +83,6 @@ def train(args: list[str]) -> int:
     from sb3_dbrm.zoo.exp_manager import ZooExperimentManager
 
     _check_env(args)
-    _prepare_storage(args)
     with _replaced(rl_zoo3.train, "ExperimentManager", ZooExperimentManager):
         return _run_script("train", args, rl_zoo3.train.train)
 

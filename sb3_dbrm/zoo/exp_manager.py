@@ -2,9 +2,13 @@
 
 import contextlib
 import os
+import random
 import shutil
+import time
 from typing import Any
 
+import optuna
+import sqlalchemy.exc
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.utils import ALGOS
@@ -15,13 +19,14 @@ from sb3_dbrm.zoo.validation import ZooConfigError, check_constructor_args, chec
 
 class ZooExperimentManager(ExperimentManager):
     """
-    rl-zoo3's :class:`~rl_zoo3.exp_manager.ExperimentManager`, changed in three ways:
+    rl-zoo3's :class:`~rl_zoo3.exp_manager.ExperimentManager`, with these changes:
 
     - for this project's algorithms (``dbrm``, ``pnorm_dbrm``) the default hyperparameter file is
       the one shipped in ``sb3_dbrm/hyperparams/`` (an explicit ``-conf`` still wins);
     - the entry is checked against the algorithm's constructor before the log folder is created
       (:mod:`sb3_dbrm.zoo.validation`), and a refused entry raises :class:`ZooConfigError`;
-    - if setting up fails all the same, the run folder it created is removed again.
+    - if setting up fails all the same, the run folder it created is removed again;
+    - the tables of a new ``--storage`` database are made once, so that workers started together can share it.
 
     Takes the same arguments as rl-zoo3's.
     """
@@ -77,3 +82,28 @@ class ZooExperimentManager(ExperimentManager):
                     with contextlib.suppress(OSError):
                         os.rmdir(path)
             raise
+
+    def hyperparameters_optimization(self) -> None:
+        if self.storage is not None and not self.storage.endswith(".log"):  # a .log path is a journal file
+            create_storage_tables(self.storage)
+        super().hyperparameters_optimization()
+
+
+def create_storage_tables(storage: str, attempts: int = 5) -> None:
+    """
+    Create the tables of an Optuna database, if it has none yet.
+
+    Workers started together on a new database race to create them, and all but one fail with a
+    unique-constraint error when each opens it; here the losers wait and find the tables made.
+
+    :param storage: the database URL (``sqlite:///study.db``, ``postgresql://...``)
+    :param attempts: how often to try
+    """
+    for attempt in range(attempts):
+        try:
+            optuna.storages.RDBStorage(storage)
+            return
+        except sqlalchemy.exc.SQLAlchemyError:
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.5 + random.random())
