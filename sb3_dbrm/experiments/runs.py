@@ -20,6 +20,7 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
+from stable_baselines3 import DQN
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dbrm.callbacks import BellmanResidualCallback, ThesisEvalCallback
@@ -90,7 +91,9 @@ def make_env(env_id: str, noise_level: float = 0.0, max_episode_steps: int | Non
     return env
 
 
-def build_model(algo: str, hyperparams: dict[str, Any], env_id: str, noise_level: float, seed: int, tensorboard_log: Path):
+def build_model(
+    algo: str, hyperparams: dict[str, Any], env_id: str, noise_level: float, seed: int, tensorboard_log: Path
+) -> DQN:
     """
     The algorithm of a run, on a single seeded (Monitor-wrapped) environment.
 

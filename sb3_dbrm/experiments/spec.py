@@ -26,8 +26,7 @@ from gymnasium import spaces
 from stable_baselines3 import DQN
 from torch import nn
 
-import sb3_dbrm  # noqa: F401  (registers the package's environments)
-from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm import DBRM, PNormDBRM  # importing sb3_dbrm registers its environments
 
 ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
 MODES = ("online", "offline")
