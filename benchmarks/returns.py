@@ -17,7 +17,9 @@ value function from a flat one (the failure mode seen with DBRM on Acrobot-v1 an
 
 ``--algos`` also takes ``dqn-tt`` and ``dbrm-tt``: the same algorithms with time-limit truncations
 stored as terminal transitions (``handle_timeout_termination=False``), as 2019 Gym's ``done=True``
-at the time limit made every library of the thesis's time do.
+at the time limit made every library of the thesis's time do; and DBRM ablations: ``dbrm-noclip``
+(no gradient clipping), ``dbrm-huber`` (Huber loss) and ``dbrm-semi`` (β = 0: the semi-gradient
+update with no target network).
 """
 
 import argparse
@@ -56,6 +58,10 @@ ALGOS = {
     "dbrm": (DBRM, {}),
     "dqn-tt": (DQN, dict(target_update_interval=500, **TIMEOUT_TERMINAL)),
     "dbrm-tt": (DBRM, TIMEOUT_TERMINAL),
+    # ablations of DBRM: no gradient clipping, Huber loss, the semi-gradient without a target network
+    "dbrm-noclip": (DBRM, dict(max_grad_norm=float("inf"))),
+    "dbrm-huber": (DBRM, dict(loss="huber")),
+    "dbrm-semi": (DBRM, dict(residual_weight=0.0)),
 }
 FIELDS = ["algo", "env", "seed", "timesteps", "mean_return", "std_return"]
 FIELDS += ["action_gap", "q0", "mc0", "terminations", "seconds"]

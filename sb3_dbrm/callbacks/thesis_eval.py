@@ -118,6 +118,10 @@ class ThesisEvalCallback(BaseCallback):
         self.logger.record("eval/mc_return_ci_low", result.ci_low)
         self.logger.record("eval/mc_return_ci_high", result.ci_high)
         self.logger.record("eval/mc_ep_length", float(result.lengths.mean()))
+        # DBRM keeps its training statistics on the device until a dump: flush them into this one
+        record_train_stats = getattr(self.model, "record_train_stats", None)
+        if record_train_stats is not None:
+            record_train_stats()
         self.logger.dump(timestep)
         if self.verbose >= 1:
             print(

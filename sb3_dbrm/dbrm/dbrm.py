@@ -220,8 +220,12 @@ class DBRM(DQN):
         self._train_stats = th.zeros(3, device=self.device)
         self._train_stats_count = 0
 
-    def _record_train_stats(self) -> None:
-        """Record the means of the training statistics since the last dump."""
+    def record_train_stats(self) -> None:
+        """
+        Record (in the logger, for its next dump) the means of the training statistics since the last call.
+
+        Called by ``dump_logs``; callbacks that dump the logger themselves call it first.
+        """
         if self._train_stats_count > 0:
             loss, residual, q_mean = (self._train_stats / self._train_stats_count).tolist()
             self.logger.record("train/loss", loss)
@@ -232,7 +236,7 @@ class DBRM(DQN):
         self.logger.record("train/n_updates", self._n_updates)
 
     def dump_logs(self) -> None:
-        self._record_train_stats()
+        self.record_train_stats()
         super().dump_logs()
 
     def learn(

@@ -125,7 +125,7 @@ def train_offline(
 def _dump_logs(model: DQN, losses: list[float]) -> None:
     """Record the interval's training statistics under the same names for every algorithm, and dump them."""
     if isinstance(model, DBRM):
-        model._record_train_stats()  # train/loss, train/bellman_residual, train/q_mean, train/n_updates
+        model.record_train_stats()  # train/loss, train/bellman_residual, train/q_mean, train/n_updates
     else:
         if losses:
             model.logger.record("train/loss", float(np.mean(losses)))
