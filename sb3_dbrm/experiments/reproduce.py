@@ -1,0 +1,262 @@
+"""
+``python -m sb3_dbrm reproduce [EXPERIMENT|all] --profile quick|thesis --out DIR``: the thesis's experiments,
+figures and claims from one command.
+
+Each experiment is a sweep of the shipped specs (``sb3_dbrm/experiments/specs``), resized by the profile, run
+with the resumable sweep runner under ``DIR/runs`` (a rerun of the command redoes only what is unfinished);
+then the figures (PNG), the tables and the verdict of each claim go to ``DIR/REPORT.md``.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from sb3_dbrm.experiments.results import collect_results, write_csv
+from sb3_dbrm.experiments.spec import SpecError, SweepSpec, parse_spec
+from sb3_dbrm.experiments.sweep import EXECUTORS, run_sweep
+
+EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift")
+SPEC_FILES = {
+    "onpolicy": "onpolicy.yml",
+    "noise": "mountaincar_noise.yml",
+    "offline": "offline.yml",
+    "pnorm": "pnorm_offline.yml",
+}
+# What each experiment needs run first (the noise sweep's noise-0 runs are the on-policy MountainCar runs)
+NEEDS = {"noise": ("onpolicy",), "offline": ("onpolicy",), "drift": ("onpolicy", "offline")}
+
+QUICK_SEEDS = [0, 1, 2]
+# Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped: 10 seeds,
+# on-policy 30k (CartPole) / 60k steps, off-policy 1.875M transitions and gradient steps, p-norm 2.5M.
+PROFILES: dict[str, dict[str, dict[str, Any]]] = {
+    "thesis": {},
+    "quick": {
+        "onpolicy": {"n_timesteps": 30_000, "grid.seed": QUICK_SEEDS},
+        "noise": {"n_timesteps": 30_000, "grid.seed": QUICK_SEEDS, "grid.noise_level": [0.1, 0.2, 0.4]},
+        "offline": {"n_timesteps": 30_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 30_000},
+        "pnorm": {
+            "n_timesteps": 60_000,
+            "grid.seed": QUICK_SEEDS,
+            "dataset.train_timesteps": 30_000,
+            "dataset.n_steps": 30_000,
+        },
+    },
+    # for tests: the whole pipeline in a few minutes
+    "smoke": {
+        name: {"n_timesteps": 300, "n_evals": 3, "eval_episodes": 3, "grid.seed": [0, 1], **extra}
+        for name, extra in {
+            "onpolicy": {"hyperparams.dqn.learning_starts": 100, "hyperparams.dbrm.learning_starts": 100},
+            "noise": {
+                "grid.noise_level": [0.4],
+                "hyperparams.dqn.learning_starts": 100,
+                "hyperparams.dbrm.learning_starts": 100,
+            },
+            "offline": {"dataset.n_steps": 300, "dataset.hyperparams.learning_starts": 100},
+            "pnorm": {"dataset.n_steps": 300, "dataset.train_timesteps": 300, "dataset.hyperparams.learning_starts": 100},
+        }.items()
+    },
+}
+
+
+def shipped_spec(experiment: str) -> dict[str, Any]:
+    """The shipped spec of an experiment, as a mapping."""
+    text = resources.files("sb3_dbrm.experiments").joinpath("specs", SPEC_FILES[experiment]).read_text()
+    return yaml.safe_load(text)
+
+
+def profile_spec(experiment: str, profile: str) -> SweepSpec:
+    """
+    The experiment's spec resized by the profile.
+
+    :param experiment: one of the sweep experiments (``onpolicy``, ``noise``, ``offline``, ``pnorm``)
+    :param profile: ``quick``, ``thesis`` or ``smoke``
+    :return: the parsed spec
+    """
+    raw = json.loads(json.dumps(shipped_spec(experiment)))  # a deep copy that also undoes YAML's shared anchors
+    for dotted, value in PROFILES[profile].get(experiment, {}).items():
+        *parents, last = dotted.split(".")
+        node = raw
+        for key in parents:
+            if not isinstance(node.get(key), dict):
+                node[key] = {}
+            node = node[key]
+        node[last] = value
+    return parse_spec(raw)
+
+
+def _describe_spec(spec: SweepSpec, raw: dict[str, Any]) -> str:
+    seeds = raw["grid"].get("seed", [0])
+    text = f"{len(spec.runs)} runs, seeds {seeds}, n_timesteps {raw['n_timesteps']}"
+    if raw.get("dataset"):
+        text += f", dataset {raw['dataset'].get('n_steps')} transitions"
+    return text
+
+
+class Reproduction:
+    """
+    Runs the experiments of one profile into one folder and builds the report.
+
+    :param out: the output folder (``REPORT.md`` and the figures; sweeps under ``out/runs``)
+    :param profile: ``quick``, ``thesis`` or ``smoke``
+    :param workers: parallel runs
+    :param executor: ``process`` or ``ray``
+    :param address: Ray cluster address
+    """
+
+    def __init__(self, out: Path, profile: str, workers: int, executor: str = "process", address: str | None = None):
+        self.out, self.profile, self.workers, self.executor, self.address = out, profile, workers, executor, address
+        self.root = out / "runs"
+        self.frames: dict[str, pd.DataFrame] = {}
+        self.descriptions: dict[str, str] = {}
+        self.seconds: dict[str, float] = {}
+
+    def sweep(self, experiment: str) -> pd.DataFrame:
+        """Run (or resume) an experiment's sweep and return its tidy results."""
+        if experiment not in self.frames:
+            spec = profile_spec(experiment, self.profile)
+            start = time.perf_counter()
+            report = run_sweep(spec, self.root, self.workers, self.executor, self.address)
+            if report.failed:
+                raise RuntimeError(f"{experiment}: {len(report.failed)} runs failed: {report.failed[0].error}")
+            self.seconds[experiment] = time.perf_counter() - start
+            self.descriptions[experiment] = _describe_spec(spec, spec.raw)
+            self.frames[experiment] = collect_results(self.root / spec.name)
+        return self.frames[experiment]
+
+    def model_path(self, experiment: str, run_id: str) -> Path:
+        """The saved final model of a run."""
+        return self.root / profile_spec(experiment, self.profile).name / run_id / "model.zip"
+
+    def section(self, experiment: str):  # -> reports.thesis.Section
+        from sb3_dbrm.reports import thesis
+        from sb3_dbrm.reports.chain import chain_figure, chain_tables_markdown, chain_verdict, run_chain
+
+        if experiment == "onpolicy":
+            return thesis.onpolicy_section(self.sweep("onpolicy"), self.out)
+        if experiment == "noise":
+            frame = self.sweep("noise")
+            if 0.0 not in set(frame["noise_level"]):
+                onpolicy = self.sweep("onpolicy")
+                frame = pd.concat([onpolicy[onpolicy["env"] == "MountainCar-v0"], frame], ignore_index=True)
+            return thesis.noise_section(frame, self.out)
+        if experiment == "offline":
+            return thesis.offline_section(self.sweep("offline"), self.sweep("onpolicy"), self.out)
+        if experiment == "pnorm":
+            return thesis.pnorm_section(self.sweep("pnorm"), self.out)
+        if experiment == "drift":
+            return thesis.drift_section(self.drift(), self.out)
+        assert experiment == "chain"
+        start = time.perf_counter()
+        result = run_chain()
+        chain_figure(result, self.out / "fig4_4_chain.png")
+        section = thesis.Section(
+            "Chain MDP (Fig. 4.4)", "fig4_4_chain.png", chain_tables_markdown(result), [chain_verdict(result)]
+        )
+        self.seconds["chain"] = time.perf_counter() - start
+        self.descriptions["chain"] = "tabular, 60 full-batch updates, learning rate 0.25"
+        return section
+
+    def drift(self) -> pd.DataFrame:
+        """Residuals (a)-(d) for each seed's trained on-policy and off-policy DBRM agents on Acrobot-v1."""
+        from sb3_dbrm import DBRM
+        from sb3_dbrm.reports.drift import residual_drift
+
+        start = time.perf_counter()
+        online, offline = (self.sweep(name) for name in NEEDS["drift"])
+        runs = {}
+        for name, frame in (("onpolicy", online), ("offline", offline)):
+            rows = frame[(frame["env"] == "Acrobot-v1") & (frame["algo"] == "dbrm")]
+            runs[name] = dict(zip(rows["seed"], rows["run_id"], strict=True))
+        frames = []
+        for seed in sorted(set(runs["onpolicy"]) & set(runs["offline"])):
+            q_on = DBRM.load(self.model_path("onpolicy", runs["onpolicy"][seed]), device="cpu")
+            q_off = DBRM.load(self.model_path("offline", runs["offline"][seed]), device="cpu")
+            frames.append(
+                residual_drift(q_on, q_off, "Acrobot-v1", n_restarts=20, horizon=200, seed=1000 * seed).assign(seed=seed)
+            )
+        self.seconds["drift"] = time.perf_counter() - start
+        self.descriptions["drift"] = f"{len(frames)} seeds x 20 restarts, trajectories cut at 200 steps"
+        return pd.concat(frames, ignore_index=True)
+
+
+def reproduce(
+    experiments: list[str],
+    profile: str,
+    out: str | os.PathLike,
+    workers: int,
+    executor: str = "process",
+    address: str | None = None,
+) -> list:
+    """
+    Run the experiments and write ``REPORT.md``, the figures and ``results.csv`` (every evaluation) to ``out``.
+
+    :param experiments: names from :data:`EXPERIMENTS`
+    :param profile: ``quick``, ``thesis`` or ``smoke``
+    :param out: the output folder
+    :param workers: parallel runs
+    :param executor: ``process`` or ``ray``
+    :param address: Ray cluster address
+    :return: the claims with their verdicts
+    """
+    from sb3_dbrm.reports.thesis import write_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    job = Reproduction(out, profile, workers, executor, address)
+    sections = [job.section(experiment) for experiment in experiments]
+    total = time.perf_counter() - start
+    if job.frames:
+        write_csv(pd.concat(job.frames.values(), ignore_index=True), out / "results.csv")
+    lines = [
+        f"# Reproduction of the thesis's experiments: profile `{profile}`",
+        "",
+        f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out.name}"
+        f" --workers {workers}` in {total / 60:.1f} minutes ({os.cpu_count()} CPUs).",
+        "Every figure shows the mean over seeds with its 95% bootstrap CI (1 000 resamples, scipy.stats.bootstrap);",
+        "losses are the means of the logged `train/loss` and `train/bellman_residual` between consecutive evaluations",
+        "(a window of a tenth of the run, where the thesis smoothed over 6 250 updates). Evaluation: 100 episodes",
+        "(or the profile's number) at ε = 0.02, undiscounted, capped at 1 000 steps, 11 times per run (see the specs).",
+        "",
+        "| experiment | what ran | minutes |",
+        "|---|---|---:|",
+    ]
+    lines += [f"| {name} | {job.descriptions.get(name, '')} | {job.seconds.get(name, 0.0) / 60:.1f} |" for name in job.seconds]
+    lines.append("")
+    return write_report(sections, out / "REPORT.md", "\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line; see the module docstring."""
+    parser = argparse.ArgumentParser(prog="python -m sb3_dbrm reproduce", description=__doc__)
+    parser.add_argument("experiment", nargs="?", default="all", choices=[*EXPERIMENTS, "all"])
+    parser.add_argument("--profile", choices=list(PROFILES), default="quick")
+    parser.add_argument("--out", default=None, help="output folder (default: results/PROFILE)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--executor", choices=EXECUTORS, default="process")
+    parser.add_argument("--address", default=None, help="Ray cluster address (auto or HOST:PORT)")
+    args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1 (got {args.workers})")
+    experiments = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    try:
+        for experiment in experiments:  # every spec is checked before anything runs
+            if experiment in SPEC_FILES:
+                profile_spec(experiment, args.profile)
+        claims = reproduce(
+            experiments, args.profile, args.out or f"results/{args.profile}", args.workers, args.executor, args.address
+        )
+    except SpecError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    for claim in claims:
+        print(f"{claim.verdict:>15}: {claim.claim} ({claim.evidence})")
+    return 0

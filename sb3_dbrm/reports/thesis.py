@@ -1,0 +1,250 @@
+"""The thesis's figures, tables and claims from the tidy results of the reproduction sweeps."""
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
+from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
+from sb3_dbrm.reports.stats import mean_ci
+
+ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
+# "As good as": within 10% of the env's range of returns (CartPole 0..500, Acrobot -500..0, MountainCar -200..0)
+MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
+# "Breaks down" / "fails": a mean final return below 80% of the way from the best to the worst return
+BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
+LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
+
+
+@dataclass
+class Section:
+    """One experiment's part of the report: its figure, its Markdown, its claims."""
+
+    title: str
+    figure: str | None = None
+    markdown: str = ""
+    claims: list[Verdict] = field(default_factory=list)
+
+
+def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
+    """The last evaluation of each run (one row per run)."""
+    last = frame.groupby("run_id")["timestep"].transform("max")
+    return frame[frame["timestep"] == last]
+
+
+def _finals(frame: pd.DataFrame, column: str = "mc_return", **where: object) -> np.ndarray:
+    rows = final_rows(frame)
+    for key, value in where.items():
+        rows = rows[rows[key] == value]
+    return rows.sort_values("seed")[column].to_numpy(dtype=float)
+
+
+def final_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "algo")) -> str:
+    """Markdown table of the final MC return and L_D(f; f) per group: mean over seeds [95% bootstrap CI]."""
+    rows = final_rows(frame)
+    lines = [
+        "| " + " | ".join(by) + " | seeds | final MC return | final L_D(f; f) |",
+        "|" + "---|" * (len(by) + 3),
+    ]
+    for key, group in rows.groupby(list(by), sort=True):
+        keys = key if isinstance(key, tuple) else (key,)
+        returns, residual = mean_ci(group["mc_return"]), mean_ci(group["bellman_residual"])
+        residual_text = f"{residual.mean:.3g} [{residual.low:.3g}, {residual.high:.3g}]"
+        lines.append("| " + " | ".join(map(str, keys)) + f" | {len(group)} | {returns} | {residual_text} |")
+    return "\n".join(lines) + "\n"
+
+
+def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
+    """Thesis Fig. 4.1: DQN vs DBRM, each collecting its own data."""
+    learning_figure(frame, out / "fig4_1_onpolicy.png", envs=_envs(frame), rows=LEARNING_ROWS, title="On-policy (Fig. 4.1)")
+    claims = []
+    if "CartPole-v1" in frame["env"].values:
+        claims.append(
+            greater(
+                "DBRM significantly outperforms Q-learning on CartPole on-policy",
+                _finals(frame, env="CartPole-v1", algo="dbrm"),
+                _finals(frame, env="CartPole-v1", algo="dqn"),
+                ("DBRM", "DQN"),
+            )
+        )
+    for env in ("Acrobot-v1", "MountainCar-v0"):
+        if env in frame["env"].values:
+            claims.append(
+                not_worse(
+                    f"DBRM compares favorably to Q-learning on {env} on-policy",
+                    _finals(frame, env=env, algo="dbrm"),
+                    _finals(frame, env=env, algo="dqn"),
+                    MARGINS[env],
+                    ("DBRM", "DQN"),
+                )
+            )
+    parts = [
+        greater(
+            f"{env}: DQN's L_D(f; f) above DBRM's",
+            _finals(frame, "bellman_residual", env=env, algo="dqn"),
+            _finals(frame, "bellman_residual", env=env, algo="dbrm"),
+            ("DQN", "DBRM"),
+        )
+        for env in _envs(frame)
+    ]
+    claims.append(all_of("DBRM reaches a lower L_D(f;f) than Q-learning", parts, "on every environment"))
+    return Section("On-policy (Fig. 4.1)", "fig4_1_onpolicy.png", final_table(frame), claims)
+
+
+def noise_section(frame: pd.DataFrame, out: Path) -> Section:
+    """Thesis Fig. 4.2: MountainCar at several noise levels."""
+    by_algo = frame.assign(env=frame["algo"])  # one column per algorithm, one line per noise level
+    learning_figure(
+        by_algo,
+        out / "fig4_2_noise.png",
+        hue="noise_level",
+        envs=sorted(frame["algo"].unique()),
+        rows=LEARNING_ROWS[:1] + LEARNING_ROWS[2:],
+        title="MountainCar-v0 with action noise (Fig. 4.2)",
+    )
+    levels = sorted(frame["noise_level"].unique())
+    low, high = levels[0], levels[-1]
+
+    def drops(algo: str) -> np.ndarray:
+        # paired by seed: return at the lowest noise minus return at the highest
+        finals = final_rows(frame[frame["algo"] == algo]).pivot_table(index="seed", columns="noise_level", values="mc_return")
+        return (finals[low] - finals[high]).dropna().to_numpy()
+
+    claim = greater(
+        f"DBRM degrades with noise faster than Q-learning (MountainCar, noise {low:g} to {high:g})",
+        drops("dbrm"),
+        drops("dqn"),
+        ("DBRM's drop", "DQN's drop"),
+    )
+    return Section("Noise sweep (Fig. 4.2)", "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
+
+
+def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Path) -> Section:
+    """Thesis Fig. 4.3: DQN and DBRM trained with no interaction on one DQN-collected dataset per seed."""
+    learning_figure(
+        frame,
+        out / "fig4_3_offline.png",
+        envs=_envs(frame),
+        x="timestep",
+        rows=LEARNING_ROWS,
+        title="Off-policy, one DQN dataset per seed (Fig. 4.3; x: gradient steps)",
+    )
+    claims = []
+    if "Acrobot-v1" in frame["env"].values:
+        claims.append(
+            below(
+                "DBRM breaks down off-policy on Acrobot",
+                _finals(frame, env="Acrobot-v1", algo="dbrm"),
+                BREAKDOWN["Acrobot-v1"],
+                "DBRM off-policy",
+            )
+        )
+    if onpolicy is not None:
+        for env in ("CartPole-v1", "MountainCar-v0"):
+            if env in frame["env"].values and env in onpolicy["env"].values:
+                claims.append(
+                    greater(
+                        f"DBRM degrades off-policy on {env} (on-policy above off-policy)",
+                        _finals(onpolicy, env=env, algo="dbrm"),
+                        _finals(frame, env=env, algo="dbrm"),
+                        ("on-policy", "off-policy"),
+                    )
+                )
+        parts = [
+            not_worse(
+                env,
+                _finals(frame, env=env, algo="dqn"),
+                _finals(onpolicy, env=env, algo="dqn"),
+                MARGINS[env],
+                ("off-policy DQN", "on-policy DQN"),
+            )
+            for env in _envs(frame)
+            if env in onpolicy["env"].values
+        ]
+        claims.append(
+            all_of("Q-learning is not sensitive to off-policy data", parts, "off-policy as good as on-policy, every env")
+        )
+    return Section("Off-policy (Fig. 4.3)", "fig4_3_offline.png", final_table(frame), claims)
+
+
+def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
+    """Thesis Fig. 4.5 / B.1: PNormDBRM with several p on the exploration buffer."""
+    learning_figure(
+        frame,
+        out / "fig4_5_pnorm.png",
+        hue="p",
+        envs=_envs(frame),
+        rows=LEARNING_ROWS,
+        title="p-norm DBRM off-policy on the exploration buffer (Fig. 4.5, B.1; x: gradient steps)",
+    )
+    claims = []
+    ps = sorted(frame["p"].unique())
+    if "Acrobot-v1" in frame["env"].values and 2 in ps and len(ps) > 1:
+        top = ps[-1]
+        p2 = _finals(frame, env="Acrobot-v1", p=2)
+        claims.append(
+            all_of(
+                f"p = {top:g} learns Acrobot off-policy where p = 2 fails",
+                [
+                    greater(f"p = {top:g} above p = 2", _finals(frame, env="Acrobot-v1", p=top), p2, (f"p={top:g}", "p=2")),
+                    below("p = 2 fails", p2, BREAKDOWN["Acrobot-v1"], "p=2"),
+                ],
+                f"p = {top:g} significantly above p = 2, and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
+            )
+        )
+    return Section("Higher norms (Fig. 4.5, B.1)", "fig4_5_pnorm.png", final_table(frame, ("env", "p")), claims)
+
+
+def drift_section(drift: pd.DataFrame, out: Path) -> Section:
+    """Thesis Fig. B.2: the residuals (a)-(d) along trajectories of the trained on- and off-policy DBRM agents."""
+    residual_drift_figure(drift, out / "figB_2_drift.png", title="Residual drift, Acrobot-v1 (Fig. B.2)")
+    per_seed = drift.assign(abs_delta=drift["delta"].abs()).groupby(["seed", "kind"])["abs_delta"].mean().unstack()
+    claims = [
+        greater(
+            "The off-policy agent reaches smaller residuals than the on-policy one (|δ(b)| > |δ(a)|)",
+            per_seed["b"],
+            per_seed["a"],
+            ("|δ(b)|", "|δ(a)|"),
+        ),
+        greater(
+            "The off-policy agent's small residual relies on residual drift (|δ(c)| > |δ(a)|)",
+            per_seed["c"],
+            per_seed["a"],
+            ("|δ(c)|", "|δ(a)|"),
+        ),
+    ]
+    lines = ["| kind | mean \\|δ\\| over seeds [95% CI] |", "|---|---|"]
+    lines += [f"| δ({kind}) | {mean_ci(per_seed[kind])} |" for kind in per_seed.columns]
+    return Section("Residual drift (Fig. B.2)", "figB_2_drift.png", "\n".join(lines) + "\n", claims)
+
+
+def _envs(frame: pd.DataFrame) -> list[str]:
+    present = set(frame["env"].unique())
+    return [env for env in ENVS if env in present] + sorted(present - set(ENVS))
+
+
+def write_report(sections: list[Section], path: str | os.PathLike, header: str) -> list[Verdict]:
+    """
+    Write ``REPORT.md``: the header, each section's figure and tables, then every claim with its verdict.
+
+    :param sections: the experiments' sections, in order
+    :param path: the Markdown file to write
+    :param header: text before the sections (profile, command, run lengths, time)
+    :return: every claim, in order
+    """
+    claims = [claim for section in sections for claim in section.claims]
+    lines = [header, "## Claims", "", "| claim | verdict | rule | evidence |", "|---|---|---|---|"]
+    for claim in claims:
+        cells = (text.replace("|", "\\|") for text in (claim.claim, claim.verdict, claim.rule, claim.evidence))
+        lines.append("| {} | **{}** | {} | {} |".format(*cells))
+    lines.append("")
+    for section in sections:
+        lines += [f"## {section.title}", ""]
+        if section.figure:
+            lines += [f"![{section.title}]({section.figure})", ""]
+        lines += [section.markdown, ""]
+    Path(path).write_text("\n".join(lines))
+    return claims
