@@ -1,0 +1,161 @@
+"""The reproduction's report logic on synthetic results whose verdicts are known, and its command line."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_dbrm.experiments.reproduce import EXPERIMENTS, PROFILES, main, profile_spec
+from sb3_dbrm.reports import thesis
+from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
+
+FINAL = {  # (env, algo) -> final return: DBRM wins CartPole, ties Acrobot, loses MountainCar
+    ("CartPole-v1", "dbrm"): 480.0,
+    ("CartPole-v1", "dqn"): 250.0,
+    ("Acrobot-v1", "dbrm"): -90.0,
+    ("Acrobot-v1", "dqn"): -88.0,
+    ("MountainCar-v0", "dbrm"): -190.0,
+    ("MountainCar-v0", "dqn"): -120.0,
+}
+
+
+def _grid(final: dict, residual: dict, extra: dict | None = None, seeds: int = 4, noise_level: float = 0.0) -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    rows = []
+    for (env, algo), value in final.items():
+        for seed in range(seeds):
+            run_id = f"{algo}_{env}_{noise_level}_{seed}_{extra}"
+            for timestep in range(0, 3001, 1000):
+                progress = timestep / 3000
+                rows.append(
+                    dict(
+                        run_id=run_id,
+                        algo=algo,
+                        env=env,
+                        seed=seed,
+                        noise_level=noise_level,
+                        timestep=timestep,
+                        mc_return=progress * value + rng.normal(0, 2),
+                        loss=residual[algo] * (2 - progress),
+                        bellman_residual=residual[algo] * (2 - progress) * rng.uniform(0.9, 1.1),
+                        **(extra or {}),
+                    )
+                )
+    return pd.DataFrame(rows)
+
+
+RESIDUAL = {"dbrm": 0.01, "dqn": 1.0}
+
+
+def _verdicts(section: thesis.Section) -> dict[str, str]:
+    return {claim.claim: claim.verdict for claim in section.claims}
+
+
+def test_onpolicy_claims_and_figure(tmp_path):
+    section = thesis.onpolicy_section(_grid(FINAL, RESIDUAL), tmp_path)
+    verdicts = _verdicts(section)
+    assert verdicts["DBRM significantly outperforms Q-learning on CartPole on-policy"] == REPRODUCED
+    assert verdicts["DBRM compares favorably to Q-learning on Acrobot-v1 on-policy"] == REPRODUCED
+    assert verdicts["DBRM compares favorably to Q-learning on MountainCar-v0 on-policy"] == NOT_REPRODUCED
+    assert verdicts["DBRM reaches a lower L_D(f;f) than Q-learning"] == REPRODUCED
+    assert (tmp_path / "fig4_1_onpolicy.png").stat().st_size > 20_000
+    assert "| CartPole-v1 | dbrm | 4 |" in section.markdown
+
+
+def test_lower_residual_claim_fails_when_dqn_is_lower(tmp_path):
+    section = thesis.onpolicy_section(_grid(FINAL, {"dbrm": 1.0, "dqn": 0.01}), tmp_path)
+    assert _verdicts(section)["DBRM reaches a lower L_D(f;f) than Q-learning"] == NOT_REPRODUCED
+
+
+def test_noise_claim(tmp_path):
+    frames = []
+    for level, (dbrm, dqn) in {0.0: (-120.0, -120.0), 0.4: (-195.0, -130.0)}.items():
+        final = {("MountainCar-v0", "dbrm"): dbrm, ("MountainCar-v0", "dqn"): dqn}
+        frames.append(_grid(final, RESIDUAL, noise_level=level))
+    section = thesis.noise_section(pd.concat(frames), tmp_path)
+    assert list(_verdicts(section).values()) == [REPRODUCED]
+    assert (tmp_path / "fig4_2_noise.png").exists()
+
+
+def test_offline_claims(tmp_path):
+    offline = {**FINAL, ("Acrobot-v1", "dbrm"): -499.0, ("CartPole-v1", "dbrm"): 150.0, ("MountainCar-v0", "dqn"): -121.0}
+    section = thesis.offline_section(_grid(offline, RESIDUAL), _grid(FINAL, RESIDUAL), tmp_path)
+    verdicts = _verdicts(section)
+    assert verdicts["DBRM breaks down off-policy on Acrobot"] == REPRODUCED
+    assert verdicts["DBRM degrades off-policy on CartPole-v1 (on-policy above off-policy)"] == REPRODUCED
+    assert verdicts["DBRM degrades off-policy on MountainCar-v0 (on-policy above off-policy)"] == INCONCLUSIVE
+    assert verdicts["Q-learning is not sensitive to off-policy data"] == REPRODUCED
+
+
+def test_pnorm_claim(tmp_path):
+    frames = [
+        _grid({("Acrobot-v1", "pnorm_dbrm"): value}, {"pnorm_dbrm": 0.1}, extra={"p": p})
+        for p, value in {2: -500.0, 6: -300.0, 10: -150.0}.items()
+    ]
+    section = thesis.pnorm_section(pd.concat(frames), tmp_path)
+    assert list(_verdicts(section).values()) == [REPRODUCED]
+
+
+def test_drift_claims(tmp_path):
+    rng = np.random.default_rng(1)
+    scale = {"a": 0.01, "b": 0.5, "c": 2.0, "d": 0.02}
+    rows = [
+        dict(seed=seed, restart=restart, t=t, kind=kind, delta=rng.normal(0, scale[kind]))
+        for seed in range(3)
+        for restart in range(4)
+        for t in range(20)
+        for kind in scale
+    ]
+    section = thesis.drift_section(pd.DataFrame(rows), tmp_path)
+    assert set(_verdicts(section).values()) == {REPRODUCED}
+    assert (tmp_path / "figB_2_drift.png").exists()
+
+
+def test_report_lists_every_claim(tmp_path):
+    sections = [thesis.onpolicy_section(_grid(FINAL, RESIDUAL), tmp_path)]
+    claims = thesis.write_report(sections, tmp_path / "REPORT.md", "# header\n")
+    text = (tmp_path / "REPORT.md").read_text()
+    assert len(claims) == 4 and all(claim.claim in text for claim in claims)
+    assert "![On-policy (Fig. 4.1)](fig4_1_onpolicy.png)" in text
+
+
+@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "offline", "pnorm"])
+@pytest.mark.parametrize("profile", list(PROFILES))
+def test_every_profile_builds_valid_specs(experiment, profile):
+    spec = profile_spec(experiment, profile)
+    assert spec.runs
+    if profile == "quick":
+        assert {run.seed for run in spec.runs} == {0, 1, 2}
+
+
+def test_quick_profile_keeps_the_thesis_settings():
+    shipped, quick = profile_spec("onpolicy", "thesis"), profile_spec("onpolicy", "quick")
+    assert shipped.raw["hyperparams"] == quick.raw["hyperparams"]
+
+
+def test_chain_experiment_from_the_command_line(tmp_path, capsys):
+    assert main(["chain", "--out", str(tmp_path)]) == 0
+    assert "reproduced: DBRM drifts on the chain MDP" in capsys.readouterr().out
+    assert (tmp_path / "fig4_4_chain.png").exists() and "Chain MDP" in (tmp_path / "REPORT.md").read_text()
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["nonsense", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["all", "--profile", "huge", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["all", "--workers", "0", "--out", str(tmp_path / "x")])
+    assert not (tmp_path / "x").exists()
+    assert set(EXPERIMENTS) == {"onpolicy", "noise", "offline", "chain", "pnorm", "drift"}
+
+
+@pytest.mark.slow
+def test_smoke_profile_end_to_end(tmp_path):
+    # The real pipeline on a tiny grid: sweeps, saved models, the drift analysis, figures, REPORT.md
+    assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "residual drift" in report and (tmp_path / "figB_2_drift.png").exists()
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
+    # A rerun finds every run finished and only rebuilds the report
+    assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
