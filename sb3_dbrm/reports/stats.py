@@ -1,9 +1,11 @@
-"""Confidence intervals by bootstrap, through scipy's maintained implementation."""
+"""Confidence intervals by bootstrap over seeds, through scipy's maintained implementation."""
 
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
+
+from sb3_dbrm.common.evaluation import bootstrap_ci
 
 N_RESAMPLES = 1_000  # thesis: "95% confidence interval for the mean using 1000 bootstrap samples"
 CONFIDENCE = 0.95
@@ -41,16 +43,8 @@ def mean_ci(values: np.ndarray | list[float], seed: int = 0) -> Interval:
     if len(values) < 2:
         mean = float(values.mean()) if len(values) else float("nan")
         return Interval(mean, float("nan"), float("nan"), len(values))
-    result = stats.bootstrap(
-        (values,),
-        np.mean,
-        n_resamples=N_RESAMPLES,
-        confidence_level=CONFIDENCE,
-        method="percentile",
-        rng=np.random.default_rng(seed),
-    )
-    ci = result.confidence_interval
-    return Interval(float(values.mean()), float(ci.low), float(ci.high), len(values))
+    low, high = bootstrap_ci(values, n_resamples=N_RESAMPLES, confidence_level=CONFIDENCE, seed=seed)
+    return Interval(float(values.mean()), low, high, len(values))
 
 
 def difference_ci(a: np.ndarray | list[float], b: np.ndarray | list[float], seed: int = 0) -> Interval:
