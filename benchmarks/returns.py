@@ -34,23 +34,10 @@ import numpy as np
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
-from torch import nn
 
 from sb3_dbrm import DBRM
+from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 
-THESIS = dict(
-    learning_rate=5e-4,
-    buffer_size=50_000,
-    learning_starts=1_000,
-    batch_size=32,
-    gamma=0.99,
-    train_freq=1,
-    gradient_steps=1,
-    exploration_fraction=1.0,
-    exploration_initial_eps=0.1,
-    exploration_final_eps=0.02,
-    policy_kwargs=dict(net_arch=[64, 64], activation_fn=nn.Tanh),
-)
 # "-tt": time-limit truncations stored as terminal, as 2019 Gym's done=True made every library do
 TIMEOUT_TERMINAL = dict(replay_buffer_kwargs=dict(handle_timeout_termination=False))
 ALGOS = {
@@ -113,7 +100,7 @@ def run(algo: str, env_id: str, seed: int, timesteps: int) -> dict[str, object]:
     th.set_num_threads(1)
     model_class, extra = ALGOS[algo]
     start = time.perf_counter()
-    model = model_class("MlpPolicy", env_id, seed=seed, device="cpu", **THESIS, **extra)
+    model = model_class("MlpPolicy", env_id, seed=seed, device="cpu", **THESIS_HYPERPARAMS, **extra)
     counter = TerminationCounter()
     model.learn(timesteps, callback=counter)
     result = dict(algo=algo, env=env_id, seed=seed, timesteps=timesteps, terminations=counter.terminations)

@@ -15,39 +15,21 @@ import time
 
 import torch as th
 from stable_baselines3 import DQN
-from torch import nn
 
 from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 
 # Thesis Section 4.1: MLP 64-64 tanh, Adam 5e-4, batch 32, buffer 50 000, train every step
-THESIS = dict(
-    learning_rate=5e-4,
-    buffer_size=50_000,
-    learning_starts=1_000,
-    batch_size=32,
-    gamma=0.99,
-    train_freq=1,
-    gradient_steps=1,
-    exploration_fraction=1.0,
-    exploration_initial_eps=0.1,
-    exploration_final_eps=0.02,
-)
-MLP = dict(net_arch=[64, 64], activation_fn=nn.Tanh)
+FUSED_ADAM = dict(THESIS_HYPERPARAMS["policy_kwargs"], optimizer_kwargs=dict(fused=True))
 
 
 def build(env_id: str, device: str, seed: int) -> dict[str, DQN]:
-    common = dict(device=device, seed=seed, **THESIS)
+    common = dict(device=device, seed=seed)
     return {
-        "DQN": DQN("MlpPolicy", env_id, target_update_interval=500, policy_kwargs=MLP, **common),
-        "DQN + fused Adam": DQN(
-            "MlpPolicy",
-            env_id,
-            target_update_interval=500,
-            policy_kwargs=dict(MLP, optimizer_kwargs=dict(fused=True)),
-            **common,
-        ),
-        "DBRM": DBRM("MlpPolicy", env_id, policy_kwargs=MLP, **common),
-        "PNormDBRM (p=10)": PNormDBRM("MlpPolicy", env_id, p=10, policy_kwargs=MLP, **common),
+        "DQN": DQN("MlpPolicy", env_id, **THESIS_DQN_HYPERPARAMS, **common),
+        "DQN + fused Adam": DQN("MlpPolicy", env_id, **dict(THESIS_DQN_HYPERPARAMS, policy_kwargs=FUSED_ADAM), **common),
+        "DBRM": DBRM("MlpPolicy", env_id, **THESIS_HYPERPARAMS, **common),
+        "PNormDBRM (p=10)": PNormDBRM("MlpPolicy", env_id, p=10, **THESIS_HYPERPARAMS, **common),
     }
 
 
@@ -65,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
 
     models = build(args.env, args.device, args.seed)
     for model in models.values():
-        model.learn(THESIS["learning_starts"])  # fill the buffer up to where learning starts
+        model.learn(THESIS_HYPERPARAMS["learning_starts"])  # fill the buffer up to where learning starts
     rates: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(args.rounds):
         for name, model in models.items():

@@ -12,24 +12,11 @@ import argparse
 
 from stable_baselines3 import DQN
 from stable_baselines3.common.evaluation import evaluate_policy
-from torch import nn
 
 from sb3_dbrm import DBRM
 from sb3_dbrm.callbacks import BellmanResidualCallback
+from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 
-# Thesis Section 4.1; DQN adds its target network (every 500 steps) and keeps SB3's Huber loss
-THESIS = dict(
-    learning_rate=5e-4,
-    buffer_size=50_000,
-    learning_starts=1_000,
-    batch_size=32,
-    gamma=0.99,
-    train_freq=1,
-    exploration_fraction=1.0,
-    exploration_initial_eps=0.1,
-    exploration_final_eps=0.02,
-    policy_kwargs=dict(net_arch=[64, 64], activation_fn=nn.Tanh),
-)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -42,8 +29,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     models = {
-        "DQN": DQN("MlpPolicy", args.env, target_update_interval=500, **THESIS),
-        "DBRM": DBRM("MlpPolicy", args.env, **THESIS),
+        "DQN": DQN("MlpPolicy", args.env, **THESIS_DQN_HYPERPARAMS),
+        "DBRM": DBRM("MlpPolicy", args.env, **THESIS_HYPERPARAMS),
     }
     for name, model in models.items():
         model.tensorboard_log = args.tensorboard_log
