@@ -38,14 +38,16 @@ QUICK_SEEDS = [0, 1, 2]
 # on-policy 30k (CartPole) / 60k steps, off-policy 1.875M transitions and gradient steps, p-norm 2.5M.
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "thesis": {},
+    # The thesis's run lengths with 3 seeds (about 1.5 hours on 2 cores): on-policy 30k (CartPole) / 60k steps,
+    # off-policy on 60k-transition datasets, p-norm 60k gradient steps on a 30k exploration buffer.
     "quick": {
-        "onpolicy": {"n_timesteps": 30_000, "grid.seed": QUICK_SEEDS},
-        "noise": {"n_timesteps": 30_000, "grid.seed": QUICK_SEEDS, "grid.noise_level": [0.1, 0.2, 0.4]},
-        "offline": {"n_timesteps": 30_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 30_000},
+        "onpolicy": {"grid.seed": QUICK_SEEDS},
+        "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.2, 0.4]},
+        "offline": {"n_timesteps": 60_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 60_000},
         "pnorm": {
             "n_timesteps": 60_000,
             "grid.seed": QUICK_SEEDS,
-            "dataset.train_timesteps": 30_000,
+            "dataset.train_timesteps": 60_000,
             "dataset.n_steps": 30_000,
         },
     },
