@@ -1,5 +1,5 @@
 """
-``python -m sb3_dbrm reproduce [EXPERIMENT|all] --profile quick|thesis --out DIR``: the thesis's experiments,
+``python -m sb3_dbrm reproduce [EXPERIMENT ...|all] --profile quick|thesis --out DIR``: the thesis's experiments,
 figures and claims from one command.
 
 Each experiment is a sweep of the shipped specs (``sb3_dbrm/experiments/specs``), resized by the profile, run
@@ -239,7 +239,7 @@ def reproduce(
 def main(argv: list[str] | None = None) -> int:
     """Command line; see the module docstring."""
     parser = argparse.ArgumentParser(prog="python -m sb3_dbrm reproduce", description=__doc__)
-    parser.add_argument("experiment", nargs="?", default="all", choices=[*EXPERIMENTS, "all"])
+    parser.add_argument("experiments", nargs="*", default=["all"], choices=[*EXPERIMENTS, "all"], metavar="EXPERIMENT")
     parser.add_argument("--profile", choices=list(PROFILES), default="quick")
     parser.add_argument("--out", default=None, help="output folder (default: results/PROFILE)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1 (got {args.workers})")
-    experiments = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    experiments = list(EXPERIMENTS) if "all" in args.experiments else list(dict.fromkeys(args.experiments))
     try:
         for experiment in experiments:  # every spec is checked before anything runs
             if experiment in SPEC_FILES:
