@@ -20,7 +20,9 @@ import pandas as pd
 import yaml
 
 from sb3_dbrm.experiments.results import collect_results, write_csv
+from sb3_dbrm.experiments.runs import dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import SpecError, SweepSpec, parse_spec
+from sb3_dbrm.experiments.storage import DONE_FILE, read_json
 from sb3_dbrm.experiments.sweep import EXECUTORS, run_sweep
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift")
@@ -102,6 +104,13 @@ def _describe_spec(spec: SweepSpec, raw: dict[str, Any]) -> str:
     return text
 
 
+def _run_seconds(spec: SweepSpec, root: Path) -> float:
+    """Wall-clock seconds of every run and dataset of a sweep, as recorded when each finished."""
+    folders = {run_folder(root, run) for run in spec.runs}
+    folders |= {dataset_folder(root, run.dataset) for run in spec.runs if run.dataset is not None}
+    return sum(read_json(folder / DONE_FILE).get("seconds", 0.0) for folder in folders)
+
+
 class Reproduction:
     """
     Runs the experiments of one profile into one folder and builds the report.
@@ -119,6 +128,7 @@ class Reproduction:
         self.frames: dict[str, pd.DataFrame] = {}
         self.descriptions: dict[str, str] = {}
         self.seconds: dict[str, float] = {}
+        self.run_seconds: dict[str, float] = {}
 
     def sweep(self, experiment: str) -> pd.DataFrame:
         """Run (or resume) an experiment's sweep and return its tidy results."""
@@ -129,7 +139,8 @@ class Reproduction:
             if report.failed:
                 raise RuntimeError(f"{experiment}: {len(report.failed)} runs failed: {report.failed[0].error}")
             self.seconds[experiment] = time.perf_counter() - start
-            self.descriptions[experiment] = _describe_spec(spec, spec.raw)
+            self.descriptions[experiment] = _describe_spec(spec, spec.raw) + f"; {report.n_skipped} runs reused"
+            self.run_seconds[experiment] = _run_seconds(spec, self.root)
             self.frames[experiment] = collect_results(self.root / spec.name)
         return self.frames[experiment]
 
@@ -221,17 +232,24 @@ def reproduce(
     lines = [
         f"# Reproduction of the thesis's experiments: profile `{profile}`",
         "",
-        f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out.name}"
+        f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}"
         f" --workers {workers}` in {total / 60:.1f} minutes ({os.cpu_count()} CPUs).",
         "Every figure shows the mean over seeds with its 95% bootstrap CI (1 000 resamples, scipy.stats.bootstrap);",
         "losses are the means of the logged `train/loss` and `train/bellman_residual` between consecutive evaluations",
         "(a window of a tenth of the run, where the thesis smoothed over 6 250 updates). Evaluation: 100 episodes",
         "(or the profile's number) at ε = 0.02, undiscounted, capped at 1 000 steps, 11 times per run (see the specs).",
         "",
-        "| experiment | what ran | minutes |",
-        "|---|---|---:|",
+        "Minutes: this invocation's wall clock, and the sum over the experiment's runs and datasets of each one's",
+        "own wall clock when it ran (runs finished by an earlier invocation are reused, not redone).",
+        "",
+        "| experiment | what ran | minutes, this invocation | minutes, sum over runs |",
+        "|---|---|---:|---:|",
     ]
-    lines += [f"| {name} | {job.descriptions.get(name, '')} | {job.seconds.get(name, 0.0) / 60:.1f} |" for name in job.seconds]
+    lines += [
+        f"| {name} | {job.descriptions.get(name, '')} | {job.seconds.get(name, 0.0) / 60:.1f}"
+        f" | {job.run_seconds.get(name, job.seconds.get(name, 0.0)) / 60:.1f} |"
+        for name in job.seconds
+    ]
     lines.append("")
     return write_report(sections, out / "REPORT.md", "\n".join(lines))
 
