@@ -274,6 +274,8 @@ def test_sampled_hyperparams_build_a_model_and_reload_from_the_trial(algo):
         "exploration_fraction": 0.5,
         "exploration_initial_eps": 1.0,
         "exploration_final_eps": 0.05,
+        "subsample_steps": 2,
+        "residual_weight": 0.25,
     }
     if algo == "pnorm_dbrm":
         params["p"] = 6.0
@@ -282,11 +284,11 @@ def test_sampled_hyperparams_build_a_model_and_reload_from_the_trial(algo):
     assert trial.user_attrs["batch_size"] == 64
     assert {"tau", "target_update_interval", "gamma"}.isdisjoint(hyperparams)
     assert hyperparams["policy_kwargs"] == {"net_arch": [256, 256], "activation_fn": nn.ReLU}
-    assert hyperparams["gradient_steps"] == hyperparams["train_freq"] == 4
+    assert hyperparams["train_freq"] == 4 and hyperparams["gradient_steps"] == 2
     # --trial-id reloads a trial through the converter: the same hyperparameters
     assert HYPERPARAMS_CONVERTER[algo](params) == hyperparams
     model = ALGOS[algo]("MlpPolicy", "CartPole-v1", **hyperparams)
-    assert model.batch_size == 64 and (algo == "dbrm" or model.p == 6.0)
+    assert model.batch_size == 64 and model.residual_weight == 0.25 and (algo == "dbrm" or model.p == 6.0)
 
 
 def test_accepts_simple_annotations():

@@ -3,8 +3,12 @@ Optuna search spaces for DBRM and PNormDBRM (``train -optimize``).
 
 rl-zoo3's DQN sampler cannot be reused: it samples ``target_update_interval``, which DBRM rejects
 (there is no target network), and ``gamma``, which is left out here because the discount is part of
-the problem the residual L_D(f; f) is defined on, not of the learner. Updates stay at one per
-environment step (``gradient_steps = train_freq``), as in the thesis.
+the problem the residual L_D(f; f) is defined on, not of the learner.
+
+Beyond the thesis, two knobs are searched: the residual weight β (``residual_weight``; 1 is the thesis's full
+residual gradient, 0 the semi-gradient without a target network, which the factor study found to keep DBRM
+exploring), and ``subsample_steps`` as in rl-zoo3's DQN sampler (``gradient_steps = max(train_freq //
+subsample_steps, 1)``; 1 keeps the thesis's one update per environment step).
 """
 
 from typing import Any
@@ -25,7 +29,7 @@ def convert_dbrm_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     hyperparams = dict(sampled_params)
     hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
-    hyperparams["gradient_steps"] = hyperparams["train_freq"]
+    hyperparams["gradient_steps"] = max(hyperparams["train_freq"] // hyperparams.pop("subsample_steps", 1), 1)
     hyperparams["policy_kwargs"] = {
         "net_arch": NET_ARCHS[hyperparams.pop("net_arch")],
         "activation_fn": ACTIVATION_FNS[hyperparams.pop("activation_fn")],
@@ -44,6 +48,8 @@ def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
         "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 1.0),
         "exploration_initial_eps": trial.suggest_float("exploration_initial_eps", 0.05, 1.0),
         "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
+        "subsample_steps": trial.suggest_categorical("subsample_steps", [1, 2, 4, 8]),
+        "residual_weight": trial.suggest_float("residual_weight", 0.0, 1.0),
     }
     trial.set_user_attr("batch_size", 2 ** params["batch_size_pow"])
     return params
@@ -51,7 +57,8 @@ def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
 
 def sample_dbrm_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
-    Sampler for DBRM hyperparams: learning rate, batch size, network, train frequency and exploration.
+    Sampler for DBRM hyperparams: learning rate, batch size, network, train frequency, updates per step,
+    exploration and residual weight β.
 
     :param trial: the Optuna trial
     :param n_actions: size of a continuous action space (unused: DBRM's actions are discrete)
