@@ -33,9 +33,10 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import DQN
-from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_dbrm import DBRM
+from sb3_dbrm.callbacks import TerminationCounter
+from sb3_dbrm.common.diagnostics import replay_action_gap
 from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 
 # "-tt": time-limit truncations stored as terminal, as 2019 Gym's done=True made every library do
@@ -52,19 +53,6 @@ ALGOS = {
 }
 FIELDS = ["algo", "env", "seed", "timesteps", "mean_return", "std_return"]
 FIELDS += ["action_gap", "q0", "mc0", "terminations", "seconds"]
-
-
-class TerminationCounter(BaseCallback):
-    """Count episodes that end by termination rather than by the time limit."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.terminations = 0
-
-    def _on_step(self) -> bool:
-        for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
-            self.terminations += int(done and not info.get("TimeLimit.truncated", False))
-        return True
 
 
 def evaluate(model: DQN, env_id: str, seed: int, n_episodes: int = 100) -> dict[str, float]:
@@ -87,15 +75,6 @@ def evaluate(model: DQN, env_id: str, seed: int, n_episodes: int = 100) -> dict[
     return dict(mean_return=np.mean(returns), std_return=np.std(returns), q0=np.mean(q0s), mc0=np.mean(mc0s))
 
 
-def action_gap(model: DQN) -> float:
-    buffer = model.replay_buffer
-    n = buffer.size()
-    obs = th.as_tensor(buffer.observations[:n, 0], device=model.device)
-    with th.no_grad():
-        top2 = model.q_net(obs).topk(2, dim=1).values
-    return (top2[:, 0] - top2[:, 1]).mean().item()
-
-
 def run(algo: str, env_id: str, seed: int, timesteps: int) -> dict[str, object]:
     th.set_num_threads(1)
     model_class, extra = ALGOS[algo]
@@ -104,7 +83,7 @@ def run(algo: str, env_id: str, seed: int, timesteps: int) -> dict[str, object]:
     counter = TerminationCounter()
     model.learn(timesteps, callback=counter)
     result = dict(algo=algo, env=env_id, seed=seed, timesteps=timesteps, terminations=counter.terminations)
-    result.update(evaluate(model, env_id, seed), action_gap=action_gap(model))
+    result.update(evaluate(model, env_id, seed), action_gap=replay_action_gap(model))
     result["seconds"] = time.perf_counter() - start
     return result
 

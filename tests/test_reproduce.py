@@ -146,7 +146,7 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(SystemExit):
         main(["all", "--workers", "0", "--out", str(tmp_path / "x")])
     assert not (tmp_path / "x").exists()
-    assert set(EXPERIMENTS) == {"onpolicy", "noise", "offline", "chain", "pnorm", "drift"}
+    assert set(EXPERIMENTS) == {"onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors"}
 
 
 @pytest.mark.slow
@@ -159,3 +159,48 @@ def test_smoke_profile_end_to_end(tmp_path):
     assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
     # A rerun finds every run finished and only rebuilds the report
     assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+
+
+def _factor_runs(values: dict[str, float], sweep: str, extra: dict | None = None) -> pd.DataFrame:
+    # one DBRM variant on MountainCar, 4 seeds: final return, then the diagnostics in the last row
+    frame = _grid({("MountainCar-v0", "dbrm"): 0.0}, RESIDUAL, extra).assign(sweep=sweep)
+    frame["mc_return"] = frame["seed"].map(lambda seed: values["return"] + seed)
+    frame["terminations"] = frame["timestep"] // 1000 * values["successes"]
+    for column in ("q0", "mc0", "action_gap"):
+        frame[column] = np.where(frame["timestep"] == 3000, values[column], np.nan)
+    return frame
+
+
+def test_factor_study_labels_variants_judges_them_against_dbrm_and_renders(tmp_path):
+    from sb3_dbrm.reports.factors import factors_section
+
+    flat = dict(successes=1, q0=-95.0, mc0=-86.0, action_gap=0.05)
+    onpolicy = pd.concat(
+        [
+            _factor_runs(dict(flat, **{"return": -200.0}), "onpolicy"),
+            _factor_runs(dict(flat, **{"return": -150.0}), "onpolicy").assign(algo="dqn", run_id=lambda f: f["run_id"] + "q"),
+            _grid({("CartPole-v1", "dbrm"): 100.0}, RESIDUAL).assign(sweep="onpolicy"),  # not in the factor sweeps
+        ],
+        ignore_index=True,
+    )
+    semi = _factor_runs(
+        dict(successes=50, q0=-60.0, mc0=-62.0, action_gap=0.6, **{"return": -120.0}),
+        "factors_residual_weight",
+        {"residual_weight": 0.0},
+    )
+    half = _factor_runs(dict(flat, **{"return": -200.0}), "factors_residual_weight", {"residual_weight": 0.5})
+    timeouts = _factor_runs(dict(flat, **{"return": -210.0}), "factors_timeouts").assign(run_id=lambda f: f["run_id"] + "t")
+    section = factors_section(onpolicy, [pd.concat([semi, half], ignore_index=True), timeouts], tmp_path)
+    verdicts = {claim.claim.split(") ", 1)[1]: claim.verdict for claim in section.claims}
+    assert verdicts == {
+        "DBRM (β = 0, semi-gradient) ends above DBRM (β = 1) on MountainCar-v0": REPRODUCED,
+        "DBRM (β = 0.5) ends above DBRM (β = 1) on MountainCar-v0": INCONCLUSIVE,
+        "DBRM, timeouts terminal ends above DBRM (β = 1) on MountainCar-v0": NOT_REPRODUCED,
+    }
+    assert all(claim.claim.startswith("(factor study, not a thesis claim)") for claim in section.claims)
+    # CartPole is not in the factor sweeps; each variant's row: per-seed successes and the final diagnostics
+    assert "CartPole" not in section.markdown
+    row = next(line for line in section.markdown.splitlines() if "semi-gradient" in line)
+    assert "| 4 | -118.5 [" in row and "| 150, 150, 150, 150 | -60 | -62 | 0.6 |" in row
+    assert sum("| MountainCar-v0 |" in line for line in section.markdown.splitlines()) == 5  # DQN, β = 1, 0, 0.5, timeouts
+    assert (tmp_path / "factors.png").stat().st_size > 20_000

@@ -122,6 +122,13 @@ def test_online_sweep_writes_tidy_results_and_never_redoes_a_run(tmp_path):
     last = results[results["timestep"] == 150]
     assert last["loss"].notna().all() and last["bellman_residual"].notna().all()
     assert results.loc[results["timestep"] == 0, "loss"].isna().all()
+    # CartPole episodes of an untrained agent end by termination within ~40 steps: counted up to each evaluation
+    for _, run in results.groupby("run_id"):
+        counts = run.sort_values("timestep")["terminations"].to_list()
+        assert counts[0] == 0 and 0 < counts[1] < counts[2] <= 150 // 8
+    # the final model's diagnostics, in the last row only
+    assert last[["q0", "mc0", "action_gap"]].notna().all().all() and (last["action_gap"] >= 0).all()
+    assert results.loc[results["timestep"] < 150, ["q0", "mc0", "action_gap"]].isna().all().all()
     run_dir = tmp_path / "tiny" / "dbrm_CartPole-v1_noise0.0_seed0"
     assert DBRM.load(run_dir / "model.zip").num_timesteps == 150
     assert list((run_dir / "tb").iterdir())

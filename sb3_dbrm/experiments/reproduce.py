@@ -25,15 +25,24 @@ from sb3_dbrm.experiments.spec import SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, read_json
 from sb3_dbrm.experiments.sweep import EXECUTORS, run_sweep
 
-EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift")
+EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
 SPEC_FILES = {
     "onpolicy": "onpolicy.yml",
     "noise": "mountaincar_noise.yml",
     "offline": "offline.yml",
     "pnorm": "pnorm_offline.yml",
+    # the factor study (beyond the thesis) runs two sweeps
+    "factors": "factors_residual_weight.yml",
+    "timeouts": "factors_timeouts.yml",
 }
 # What each experiment needs run first (the noise sweep's noise-0 runs are the on-policy MountainCar runs)
-NEEDS = {"noise": ("onpolicy",), "offline": ("onpolicy",), "drift": ("onpolicy", "offline")}
+NEEDS = {
+    "noise": ("onpolicy",),
+    "offline": ("onpolicy",),
+    "drift": ("onpolicy", "offline"),
+    "factors": ("onpolicy", "factors", "timeouts"),
+}
+FACTOR_SEEDS = [0, 1]
 
 QUICK_SEEDS = [0, 1, 2]
 # Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped: 10 seeds,
@@ -41,8 +50,11 @@ QUICK_SEEDS = [0, 1, 2]
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "thesis": {},
     # The thesis's run lengths with 3 seeds (about 1.5 hours on 2 cores): on-policy 30k (CartPole) / 60k steps,
-    # off-policy on 60k-transition datasets, p-norm 60k gradient steps on a 30k exploration buffer.
+    # off-policy on 60k-transition datasets, p-norm 60k gradient steps on a 30k exploration buffer;
+    # the factor study on 2 seeds.
     "quick": {
+        "factors": {"grid.seed": FACTOR_SEEDS},
+        "timeouts": {"grid.seed": FACTOR_SEEDS},
         "onpolicy": {"grid.seed": QUICK_SEEDS},
         "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.2, 0.4]},
         "offline": {"n_timesteps": 60_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 60_000},
@@ -58,6 +70,8 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         name: {"n_timesteps": 300, "n_evals": 3, "eval_episodes": 3, "grid.seed": [0, 1], **extra}
         for name, extra in {
             "onpolicy": {"hyperparams.dqn.learning_starts": 100, "hyperparams.dbrm.learning_starts": 100},
+            "factors": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
+            "timeouts": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
             "noise": {
                 "grid.noise_level": [0.4],
                 "hyperparams.dqn.learning_starts": 100,
@@ -166,6 +180,11 @@ class Reproduction:
             return thesis.pnorm_section(self.sweep("pnorm"), self.out)
         if experiment == "drift":
             return thesis.drift_section(self.drift(), self.out)
+        if experiment == "factors":
+            from sb3_dbrm.reports.factors import factors_section
+
+            onpolicy, *factors = (self.sweep(name) for name in NEEDS["factors"])
+            return factors_section(onpolicy, factors, self.out)
         assert experiment == "chain"
         start = time.perf_counter()
         result = run_chain()
@@ -269,8 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     experiments = list(EXPERIMENTS) if "all" in args.experiments else list(dict.fromkeys(args.experiments))
     try:
         for experiment in experiments:  # every spec is checked before anything runs
-            if experiment in SPEC_FILES:
-                profile_spec(experiment, args.profile)
+            for name in {experiment, *NEEDS.get(experiment, ())} & set(SPEC_FILES):
+                profile_spec(name, args.profile)
         claims = reproduce(
             experiments, args.profile, args.out or f"results/{args.profile}", args.workers, args.executor, args.address
         )

@@ -5,8 +5,11 @@ Columns: ``sweep, mode, run_id, algo, env, noise_level, seed``, the grid's extra
 ``timestep`` (environment steps online, gradient steps offline), ``mc_return, ci_low, ci_high``
 (mean return over the evaluation's episodes and its 95% bootstrap CI), ``ep_length``, ``n_episodes``,
 and ``loss, bellman_residual``: the means of ``train/loss`` and ``train/bellman_residual`` logged to
-TensorBoard since the previous evaluation (empty at the first, before any training). TensorBoard logs
-are read with tbparse.
+TensorBoard since the previous evaluation (empty at the first, before any training); ``terminations``
+(online runs: training episodes ended by termination, not by the time limit, up to the evaluation); and,
+in each run's last row only, diagnostics of the final model (:mod:`sb3_dbrm.common.diagnostics`):
+``action_gap`` (mean over the replay buffer, online runs), ``q0`` and ``mc0`` (mean max_a Q(s0, a) and
+discounted return of 10 ε = 0.02 episodes). TensorBoard logs are read with tbparse.
 """
 
 import io
@@ -23,6 +26,7 @@ from sb3_dbrm.experiments.storage import DONE_FILE, atomic_write_bytes
 
 RESULTS_FILE = "results.csv"
 TRAIN_SCALARS = {"loss": "train/loss", "bellman_residual": "train/bellman_residual"}
+DIAGNOSTICS = ("action_gap", "q0", "mc0")
 
 
 def read_scalars(tb_dir: str | os.PathLike) -> pd.DataFrame:
@@ -41,7 +45,11 @@ def read_scalars(tb_dir: str | os.PathLike) -> pd.DataFrame:
 
 
 def tidy_rows(
-    run: RunConfig, evaluations: list[tuple[int, MonteCarloEvaluation]], tb_dir: str | os.PathLike
+    run: RunConfig,
+    evaluations: list[tuple[int, MonteCarloEvaluation]],
+    tb_dir: str | os.PathLike,
+    terminations: list[int] | None = None,
+    diagnostics: dict[str, float] | None = None,
 ) -> list[dict[str, Any]]:
     """
     One row per evaluation of a run, with the training statistics logged since the previous one.
@@ -49,6 +57,10 @@ def tidy_rows(
     :param run: the run
     :param evaluations: ``(timestep, evaluation)`` pairs, as ``ThesisEvalCallback.evaluations``
     :param tb_dir: the run's TensorBoard folder
+    :param terminations: the steps at which training episodes ended by termination (online runs), for the
+        ``terminations`` column (their number up to each evaluation)
+    :param diagnostics: values measured on the final model (``action_gap``, ``q0``, ``mc0``), put in the
+        last row's columns of those names (NaN in the others)
     :return: the rows
     """
     scalars = read_scalars(tb_dir)
@@ -75,8 +87,14 @@ def tidy_rows(
         for column, tag in TRAIN_SCALARS.items():
             values = window.loc[window["tag"] == tag, "value"]
             row[column] = float(values.mean()) if len(values) else np.nan
+        row["terminations"] = np.nan if terminations is None else sum(step <= timestep for step in terminations)
         rows.append(row)
         previous = timestep
+    for column in DIAGNOSTICS:
+        for row in rows:
+            row[column] = np.nan
+        if rows and diagnostics and column in diagnostics:
+            rows[-1][column] = diagnostics[column]
     return rows
 
 

@@ -23,7 +23,8 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_dbrm.callbacks import BellmanResidualCallback, ThesisEvalCallback
+from sb3_dbrm.callbacks import BellmanResidualCallback, TerminationCounter, ThesisEvalCallback
+from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, activation_from_name
 from sb3_dbrm.experiments.storage import (
@@ -199,9 +200,12 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
     callbacks = [evaluation]
     if run.algo == "dqn":
         callbacks.append(BellmanResidualCallback())  # train/bellman_residual, as DBRM logs it
+    counter = TerminationCounter()
+    diagnostics: dict[str, float] = {}
     if run.mode == "online":
         # training statistics dumped at every episode's end: the finest curves for the reports to smooth
-        model.learn(run.n_timesteps, callback=callbacks, log_interval=1)
+        model.learn(run.n_timesteps, callback=[*callbacks, counter], log_interval=1)
+        diagnostics["action_gap"] = replay_action_gap(model)
     else:
         assert run.dataset is not None
         # at least one log dump between evaluations, so that each has its training statistics
@@ -211,7 +215,10 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
     evaluation.evaluator.close()  # type: ignore[union-attr]
     model.logger.close()
     atomic_save_model(model, folder / "model.zip")
-    rows = tidy_rows(run, evaluation.evaluations, folder / "tb")
+    calibration = value_calibration(model, make_env(run.env_id, run.noise_level), n_episodes=10, seed=10_000 * run.seed)
+    diagnostics.update(q0=calibration.q0, mc0=calibration.mc0)
+    terminations = counter.steps if run.mode == "online" else None
+    rows = tidy_rows(run, evaluation.evaluations, folder / "tb", terminations=terminations, diagnostics=diagnostics)
     write_csv(rows, folder / "results.csv")
     last = rows[-1]
     return {key: last[key] for key in ("timestep", "mc_return", "ci_low", "ci_high")}

@@ -69,7 +69,7 @@ def learning_figure(
             ax = axes[row][col]
             for index, value in enumerate(hues):
                 subset = frame[(frame["env"] == env) & (frame[hue] == value)]
-                _draw(ax, subset, x, column, f"{hue}={value}" if hue != "algo" else str(value), colors(index))
+                _draw(ax, subset, x, column, str(value) if hue in ("algo", "variant") else f"{hue}={value}", colors(index))
             if column in log_rows and (frame[column].dropna() > 0).any():
                 ax.set_yscale("log")
             ax.set_ylabel(label)

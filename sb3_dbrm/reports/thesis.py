@@ -91,7 +91,11 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
         for env in _envs(frame)
     ]
     claims.append(all_of("DBRM reaches a lower L_D(f;f) than Q-learning", parts, "on every environment"))
-    return Section("On-policy (Fig. 4.1)", "fig4_1_onpolicy.png", final_table(frame), claims)
+    from sb3_dbrm.reports.factors import diagnostics_table
+
+    text = final_table(frame) + "\nDiagnostics of the final models (defined in the factor study's section):\n\n"
+    text += diagnostics_table(frame, ("env", "algo"))
+    return Section("On-policy (Fig. 4.1)", "fig4_1_onpolicy.png", text, claims)
 
 
 def noise_section(frame: pd.DataFrame, out: Path) -> Section:

@@ -1,0 +1,139 @@
+"""
+The factor study (beyond the thesis): why DBRM fails on-policy where the thesis reports it as good as Q-learning.
+
+The on-policy runs give DQN and DBRM (β = 1); the factor sweeps add DBRM with another residual weight β and
+DBRM with time-limit truncations stored as terminal transitions. For each variant the report shows the
+learning curves, the number of successful (terminated) training episodes, and the diagnostics of the final
+model (Q at the initial states against the Monte-Carlo return, the action gap), which tell an agent that
+stopped exploring on a flat Q from one that learned.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sb3_dbrm.reports.claims import Verdict, greater
+from sb3_dbrm.reports.figures import learning_figure
+from sb3_dbrm.reports.stats import mean_ci
+
+FACTOR_ROWS = (
+    ("mc_return", "MC return"),
+    ("terminations", "terminated training episodes"),
+    ("bellman_residual", "L_D(f; f)"),
+)
+BASELINE, FULL = "DQN", "DBRM (β = 1)"
+TIMEOUTS = "DBRM, timeouts terminal"
+DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
+
+
+def _variant(row: pd.Series) -> str:
+    if row.get("sweep") == "factors_timeouts":
+        return TIMEOUTS
+    if row["algo"] == "dqn":
+        return BASELINE
+    weight = row.get("residual_weight", np.nan)
+    if pd.isna(weight) or weight == 1.0:
+        return FULL
+    return "DBRM (β = 0, semi-gradient)" if weight == 0.0 else f"DBRM (β = {weight:g})"
+
+
+def factor_frame(onpolicy: pd.DataFrame, factors: list[pd.DataFrame]) -> pd.DataFrame:
+    """
+    The on-policy runs of the factor sweeps' envs and seeds, and the factor runs, with a ``variant`` column.
+
+    :param onpolicy: tidy results of the on-policy sweep
+    :param factors: tidy results of the factor sweeps
+    :return: one frame
+    """
+    runs = pd.concat(factors, ignore_index=True)
+    same = onpolicy["env"].isin(runs["env"].unique()) & onpolicy["seed"].isin(runs["seed"].unique())
+    frame = pd.concat([onpolicy[same], runs], ignore_index=True)
+    return frame.assign(variant=frame.apply(_variant, axis=1))
+
+
+def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "variant")) -> str:
+    """
+    Markdown: per group, the final MC return [95% CI], terminated training episodes, q0, mc0 and action gap.
+
+    :param frame: tidy results with the diagnostics columns (``terminations``, ``q0``, ``mc0``, ``action_gap``)
+    :param by: the grouping columns
+    :return: the table
+    """
+    last = frame.groupby("run_id")["timestep"].transform("max")
+    rows = frame[frame["timestep"] == last].reindex(columns=[*frame.columns, *DIAGNOSTICS.difference(frame.columns)])
+    lines = [
+        "| "
+        + " | ".join(by)
+        + " | seeds | final MC return | terminated training episodes (per seed) | q0 | mc0 | action gap |",
+        "|" + "---|" * len(by) + "---:|---|---|---:|---:|---:|",
+    ]
+    for key, group in rows.sort_values("seed").groupby(list(by), sort=True):
+        keys = key if isinstance(key, tuple) else (key,)
+        per_seed = ", ".join("n/a" if np.isnan(value) else f"{value:.0f}" for value in group["terminations"])
+        cells = [f"{group[column].mean():.3g}" for column in ("q0", "mc0", "action_gap")]
+        lines.append(
+            "| "
+            + " | ".join(map(str, keys))
+            + f" | {len(group)} | {mean_ci(group['mc_return'])} | {per_seed} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def factor_claims(frame: pd.DataFrame) -> list[Verdict]:
+    """
+    For each env and each DBRM variant: does it end above plain DBRM (β = 1)? Rule of :func:`greater`.
+
+    These are findings of this project's factor study, not claims of the thesis.
+
+    :param frame: the output of :func:`factor_frame`
+    :return: the verdicts
+    """
+    last = frame.groupby("run_id")["timestep"].transform("max")
+    rows = frame[frame["timestep"] == last]
+    verdicts = []
+    for env, group in rows.groupby("env", sort=True):
+        full = group[group["variant"] == FULL].sort_values("seed")["mc_return"].to_numpy()
+        for variant in sorted(set(group["variant"]) - {FULL, BASELINE}):
+            values = group[group["variant"] == variant].sort_values("seed")["mc_return"].to_numpy()
+            verdicts.append(
+                greater(
+                    f"(factor study, not a thesis claim) {variant} ends above DBRM (β = 1) on {env}",
+                    values,
+                    full,
+                    (variant, "DBRM"),
+                )
+            )
+    return verdicts
+
+
+def factors_figure(frame: pd.DataFrame, path: str | Path) -> None:
+    """Learning curves of every variant, one column per env: return, terminated episodes, L_D(f; f)."""
+    envs = sorted(frame["env"].unique())
+    learning_figure(frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title="Factor study (beyond the thesis)")
+
+
+def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Path):  # -> thesis.Section
+    """
+    The factor study's part of the report: figure ``factors.png``, the diagnostics table, the findings.
+
+    :param onpolicy: tidy results of the on-policy sweep
+    :param factors: tidy results of the factor sweeps
+    :param out: the report's folder
+    :return: the section
+    """
+    from sb3_dbrm.reports.thesis import Section
+
+    frame = factor_frame(onpolicy, factors)
+    factors_figure(frame, out / "factors.png")
+    text = (
+        "Beyond the thesis. DBRM (β = 1) is the on-policy experiment's DBRM; the other variants change one thing.\n"
+        "*terminated training episodes*: episodes that ended by termination, not the time limit, during training\n"
+        "(the successes: the only transitions that anchor Q below the flat -1/(1-γ) = -100); *q0*: mean max_a Q(s0, a)\n"
+        "of the final model over 10 initial states, *mc0*: the discounted return its ε = 0.02 policy then collects\n"
+        "(a calibrated Q has q0 ≈ mc0); *action gap*: mean over the final replay buffer of the largest minus the\n"
+        "second largest Q(s, a).\n\n" + diagnostics_table(frame)
+    )
+    return Section("Factor study: why DBRM fails on Acrobot and MountainCar", "factors.png", text, factor_claims(frame))
