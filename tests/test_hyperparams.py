@@ -56,12 +56,12 @@ def env_params(env_ids: tuple[str, ...]) -> list:
 
 def test_files_ship_inside_the_package():
     assert Path(__import__("sb3_dbrm").__file__).resolve().parent / "hyperparams" == HYPERPARAMS_DIR
-    assert sorted(path.stem for path in HYPERPARAMS_DIR.glob("*.yml")) == sorted(ALGO_NAMES)
+    assert sorted(path.stem for path in HYPERPARAMS_DIR.glob("*.yml")) == sorted([*ALGO_NAMES, "dbrm_tuned"])
     # In a clone of the repository, the top-level hyperparams/ is the same folder
     top_level = Path(__file__).resolve().parent.parent / "hyperparams"
     if top_level.exists():
         assert top_level.resolve() == HYPERPARAMS_DIR
-    with pytest.raises(ValueError, match="there are: dbrm, dqn, pnorm_dbrm"):
+    with pytest.raises(ValueError, match="there are: dbrm, dbrm_tuned, dqn, pnorm_dbrm"):
         hyperparams_path("ppo")
 
 
@@ -143,5 +143,50 @@ def test_every_entry_builds_a_model(algo, env_id, tmp_path):
             assert model.loss == "squared"
             if algo == "pnorm_dbrm":
                 assert isinstance(model, PNormDBRM) and model.p == 10.0
+    finally:
+        model.get_env().close()
+
+
+# rl-zoo3's tuned-DQN budgets, which the tuned profile is compared at
+TUNED_BUDGETS = {"CartPole-v1": 50_000, "Acrobot-v1": 100_000, "MountainCar-v0": 120_000}
+
+
+def test_tuned_profile_is_the_thesis_entry_with_the_searched_parameters_over_it():
+    text = hyperparams_path("dbrm_tuned").read_text()
+    header = text.split("\n\n")[0]
+    assert all(line.startswith("#") for line in header.splitlines())
+    assert "-optimize" in header and "export_tuned.py" in header and "benchmarks/tuned.py" in header
+    tuned, thesis = yaml.safe_load(text), load("dbrm")
+    assert set(tuned) == set(TUNED_BUDGETS)
+    for env_id, entry in tuned.items():
+        check_entry("dbrm", ALGOS["dbrm"], dict(entry), f"dbrm_tuned on {env_id}")
+        assert entry["n_timesteps"] == TUNED_BUDGETS[env_id]
+        assert set(entry) == {*thesis[env_id], "residual_weight"}
+        # what the search does not sample keeps the thesis's value
+        for key in ("policy", "buffer_size", "learning_starts", "gamma", "max_grad_norm", "loss"):
+            assert entry[key] == thesis[env_id][key]
+        assert 0.0 <= entry["residual_weight"] <= 1.0 and 1 <= entry["gradient_steps"] <= entry["train_freq"]
+        # the trial behind each entry is named above it
+        assert f"# study dbrm-{env_id}: trial " in text
+
+
+@pytest.mark.parametrize("env_id", list(TUNED_BUDGETS))
+def test_tuned_entries_build_a_model(env_id, tmp_path):
+    entry = yaml.safe_load(hyperparams_path("dbrm_tuned").read_text())[env_id]
+    manager = ZooExperimentManager(
+        argparse.Namespace(),
+        "dbrm",
+        env_id,
+        str(tmp_path / "logs"),
+        eval_freq=-1,
+        seed=0,
+        verbose=0,
+        config=str(hyperparams_path("dbrm_tuned")),
+    )
+    model, _ = manager.setup_experiment()
+    try:
+        assert isinstance(model, DBRM) and manager.n_timesteps == TUNED_BUDGETS[env_id]
+        assert model.residual_weight == pytest.approx(entry["residual_weight"])
+        assert (model.batch_size, model.train_freq.frequency) == (entry["batch_size"], entry["train_freq"])
     finally:
         model.get_env().close()

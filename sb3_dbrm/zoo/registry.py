@@ -31,7 +31,8 @@ def hyperparams_path(algo: str) -> Path:
     """
     This project's hyperparameter file for an algorithm.
 
-    :param algo: ``dbrm``, ``pnorm_dbrm`` or ``dqn`` (the thesis's Q-learning baseline)
+    :param algo: ``dbrm``, ``pnorm_dbrm`` or ``dqn`` (the thesis's Q-learning baseline), or ``dbrm_tuned``
+        (the tuned DBRM profile, beyond the thesis; train it with ``--algo dbrm -conf``)
     :return: the path of ``<algo>.yml`` inside the installed package
     """
     path = HYPERPARAMS_DIR / f"{algo}.yml"
