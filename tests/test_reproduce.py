@@ -118,13 +118,26 @@ def test_report_lists_every_claim(tmp_path):
     assert "![On-policy (Fig. 4.1)](fig4_1_onpolicy.png)" in text
 
 
-@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "offline", "pnorm"])
+@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "offline", "pnorm", "factors", "timeouts"])
 @pytest.mark.parametrize("profile", list(PROFILES))
 def test_every_profile_builds_valid_specs(experiment, profile):
     spec = profile_spec(experiment, profile)
     assert spec.runs
     if profile == "quick":
-        assert {run.seed for run in spec.runs} == {0, 1, 2}
+        assert {run.seed for run in spec.runs} == ({0, 1} if experiment in ("factors", "timeouts") else {0, 1, 2})
+
+
+def test_factor_sweeps_change_one_thing_from_the_onpolicy_dbrm():
+    onpolicy = {(run.env_id, run.seed): run for run in profile_spec("onpolicy", "thesis").runs if run.algo == "dbrm"}
+    changed = {"factors": {"residual_weight"}, "timeouts": {"replay_buffer_kwargs"}}
+    for experiment, keys in changed.items():
+        for run in profile_spec(experiment, "thesis").runs:
+            base = onpolicy[(run.env_id, run.seed)]
+            assert (run.n_timesteps, run.n_evals, run.eval_episodes) == (base.n_timesteps, base.n_evals, base.eval_episodes)
+            assert set(run.hyperparams) ^ set(base.hyperparams) == keys
+    assert {run.hyperparams["residual_weight"] for run in profile_spec("factors", "thesis").runs} == {0.0, 0.5}
+    timeouts = profile_spec("timeouts", "thesis").runs[0].hyperparams["replay_buffer_kwargs"]
+    assert timeouts == {"handle_timeout_termination": False}
 
 
 def test_quick_profile_keeps_the_thesis_settings():
