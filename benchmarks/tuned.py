@@ -61,7 +61,9 @@ def table(frame: pd.DataFrame) -> str:
         "| env | algo | seeds | greedy return, mean ± std [95% CI] | per seed | ε = 0.02 return | rl-zoo3 DQN |",
         "|---|---|---:|---|---|---|---:|",
     ]
-    for (env_id, algo), rows in frame.sort_values("seed").groupby(["env", "algo"], sort=False):
+    order = {env_id: index for index, env_id in enumerate(ZOO_DQN_SCORE)}
+    frame = frame.assign(order=frame["env"].map(order)).sort_values(["order", "algo", "seed"], ascending=[True, False, True])
+    for (env_id, algo), rows in frame.groupby(["env", "algo"], sort=False):
         greedy, eps = rows["greedy_return"].to_numpy(), rows["eps002_return"].to_numpy()
         low, high = bootstrap_ci(greedy, seed=0) if len(greedy) > 1 else (greedy[0], greedy[0])
         lines.append(
