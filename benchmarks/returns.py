@@ -36,7 +36,7 @@ from stable_baselines3 import DQN
 
 from sb3_dbrm import DBRM
 from sb3_dbrm.callbacks import TerminationCounter
-from sb3_dbrm.common.diagnostics import replay_action_gap
+from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 
 # "-tt": time-limit truncations stored as terminal, as 2019 Gym's done=True made every library do
@@ -56,23 +56,9 @@ FIELDS += ["action_gap", "q0", "mc0", "terminations", "seconds"]
 
 
 def evaluate(model: DQN, env_id: str, seed: int, n_episodes: int = 100) -> dict[str, float]:
-    env = gym.make(env_id)
-    returns, q0s, mc0s = [], [], []
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=10_000 * (seed + 1) + episode)
-        with th.no_grad():
-            q0s.append(model.q_net(model.policy.obs_to_tensor(obs)[0]).max().item())
-        total, discounted, discount, done = 0.0, 0.0, 1.0, False
-        while not done:
-            action, _ = model.predict(obs, deterministic=False)  # ε = model.exploration_rate = 0.02
-            obs, reward, terminated, truncated, _ = env.step(int(action))
-            total += float(reward)
-            discounted += discount * float(reward)
-            discount *= model.gamma
-            done = terminated or truncated
-        returns.append(total)
-        mc0s.append(discounted)
-    return dict(mean_return=np.mean(returns), std_return=np.std(returns), q0=np.mean(q0s), mc0=np.mean(mc0s))
+    calibration = value_calibration(model, gym.make(env_id), n_episodes, epsilon=0.02, seed=10_000 * (seed + 1))
+    returns = calibration.returns
+    return dict(mean_return=returns.mean(), std_return=returns.std(), q0=calibration.q0, mc0=calibration.mc0)
 
 
 def run(algo: str, env_id: str, seed: int, timesteps: int) -> dict[str, object]:

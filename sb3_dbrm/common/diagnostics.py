@@ -53,12 +53,17 @@ class ValueCalibration:
 
     :param q0: mean max_a Q(s0, a) over the episodes' initial states
     :param mc0: mean discounted (γ of the model) Monte-Carlo return from those states
-    :param undiscounted: mean undiscounted return
+    :param returns: undiscounted return of each episode
     """
 
     q0: float
     mc0: float
-    undiscounted: float
+    returns: np.ndarray
+
+    @property
+    def undiscounted(self) -> float:
+        """Mean undiscounted return."""
+        return float(self.returns.mean())
 
 
 def value_calibration(
@@ -94,4 +99,4 @@ def value_calibration(
             done = terminated or truncated
         discounted.append(value)
         undiscounted.append(total)
-    return ValueCalibration(float(np.mean(q0s)), float(np.mean(discounted)), float(np.mean(undiscounted)))
+    return ValueCalibration(float(np.mean(q0s)), float(np.mean(discounted)), np.array(undiscounted))
