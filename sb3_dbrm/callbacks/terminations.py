@@ -10,7 +10,7 @@ class TerminationCounter(BaseCallback):
     On Acrobot-v1 and MountainCar-v0 those are the successes, the only transitions whose target has no
     -1 / (1 - γ) bootstrap to fall back on: an agent whose data holds none cannot learn the goal. (On CartPole
     they are the failures.) The step of each one is kept in :attr:`steps`; ``rollout/terminations`` logs the
-    running count.
+    running count (recorded at the end of each rollout, not at every step).
 
     :param verbose: verbosity level
     """
@@ -28,5 +28,7 @@ class TerminationCounter(BaseCallback):
         for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
             if done and not info.get("TimeLimit.truncated", False):
                 self.steps.append(self.num_timesteps)
-        self.logger.record("rollout/terminations", self.terminations)
         return True
+
+    def _on_rollout_end(self) -> None:
+        self.logger.record("rollout/terminations", self.terminations)
