@@ -30,7 +30,7 @@ from sb3_dbrm.zoo import hyperparams_path
 
 # rl-zoo3's benchmark (benchmark.md): tuned DQN, final mean return, and its training budget
 ZOO_DQN_SCORE = {"CartPole-v1": 500.0, "Acrobot-v1": -76.6, "MountainCar-v0": -100.8}
-TUNED_FILE = Path(hyperparams_path("dbrm")).with_name("dbrm_tuned.yml")
+TUNED_FILE = hyperparams_path("dbrm_tuned")
 FIELDS = ["algo", "env", "seed", "greedy_return", "eps002_return", "train_seconds"]
 
 

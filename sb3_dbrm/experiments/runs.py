@@ -200,11 +200,13 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
     callbacks = [evaluation]
     if run.algo == "dqn":
         callbacks.append(BellmanResidualCallback())  # train/bellman_residual, as DBRM logs it
-    counter = TerminationCounter()
     diagnostics: dict[str, float] = {}
+    terminations: list[int] | None = None  # online runs only
     if run.mode == "online":
         # training statistics dumped at every episode's end: the finest curves for the reports to smooth
+        counter = TerminationCounter()
         model.learn(run.n_timesteps, callback=[*callbacks, counter], log_interval=1)
+        terminations = counter.steps
         diagnostics["action_gap"] = replay_action_gap(model)
     else:
         assert run.dataset is not None
@@ -217,7 +219,6 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
     atomic_save_model(model, folder / "model.zip")
     calibration = value_calibration(model, make_env(run.env_id, run.noise_level), n_episodes=10, seed=10_000 * run.seed)
     diagnostics.update(q0=calibration.q0, mc0=calibration.mc0)
-    terminations = counter.steps if run.mode == "online" else None
     rows = tidy_rows(run, evaluation.evaluations, folder / "tb", terminations=terminations, diagnostics=diagnostics)
     write_csv(rows, folder / "results.csv")
     last = rows[-1]
