@@ -7,8 +7,9 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule
-from torch.nn import functional as F
 
+from sb3_dbrm.common import checks
+from sb3_dbrm.common.losses import huber_loss, squared_loss
 from sb3_dbrm.common.residuals import bellman_residuals, joint_q_values
 from sb3_dbrm.dbrm.policies import CnnPolicy, DBRMPolicy, MlpPolicy, MultiInputPolicy
 
@@ -114,37 +115,39 @@ class DBRM(DQN):
                     f"{type(self).__name__} has no target network: `{name}` must be None (got {value!r}). "
                     "Use DQN for a target network, or residual_weight=0 for the semi-gradient update."
                 )
-        if loss not in LOSSES:
-            raise ValueError(f"`loss` must be one of {LOSSES} (got {loss!r})")
-        if not 0.0 <= residual_weight <= 1.0:  # also rejects NaN
-            raise ValueError(f"`residual_weight` must be in [0, 1] (got {residual_weight!r})")
-        self.loss = loss
-        self.residual_weight = float(residual_weight)
+        self.loss = checks.choice("loss", loss, LOSSES)
+        self.residual_weight = checks.probability("residual_weight", residual_weight)
+        # Every value is checked (and NumPy numbers made Python's) before SB3 sees it
+        checked = checks.check_dqn_params(
+            dict(
+                learning_rate=learning_rate,
+                buffer_size=buffer_size,
+                learning_starts=learning_starts,
+                batch_size=batch_size,
+                gamma=gamma,
+                train_freq=train_freq,
+                gradient_steps=gradient_steps,
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                optimize_memory_usage=optimize_memory_usage,
+                n_steps=n_steps,
+                exploration_fraction=exploration_fraction,
+                exploration_initial_eps=exploration_initial_eps,
+                exploration_final_eps=exploration_final_eps,
+                max_grad_norm=max_grad_norm,
+                stats_window_size=stats_window_size,
+                policy_kwargs=policy_kwargs,
+                verbose=verbose,
+                seed=seed,
+            )
+        )
         super().__init__(
             policy,
             env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
             replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            exploration_fraction=exploration_fraction,
-            exploration_initial_eps=exploration_initial_eps,
-            exploration_final_eps=exploration_final_eps,
-            max_grad_norm=max_grad_norm,
-            stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
             device=device,
             _init_setup_model=False,
+            **checked,
         )
         self.tau = None  # type: ignore[assignment]
         self.target_update_interval = None  # type: ignore[assignment]
@@ -180,9 +183,9 @@ class DBRM(DQN):
         :return: scalar loss
         """
         if self.loss == "huber":
-            return F.smooth_l1_loss(delta, th.zeros_like(delta))
+            return huber_loss(delta.reshape(-1))
         # L_D(f; f) = mean δ² (thesis Eq. 2.4 with f' = f)
-        return delta.square().mean()
+        return squared_loss(delta.reshape(-1))
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)

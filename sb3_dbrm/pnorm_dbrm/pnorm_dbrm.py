@@ -5,6 +5,8 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
+from sb3_dbrm.common import checks
+from sb3_dbrm.common.losses import power_mean_loss
 from sb3_dbrm.dbrm.dbrm import DBRM
 from sb3_dbrm.dbrm.policies import DBRMPolicy
 
@@ -60,9 +62,7 @@ class PNormDBRM(DBRM):
         p: float = 10.0,
         _init_setup_model: bool = True,
     ) -> None:
-        if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) or p < 1:
-            raise ValueError(f"`p` must be a finite number >= 1 (got {p!r})")
-        self.p = float(p)
+        self.p = checks.real("p", p, 1.0, math.inf, high_open=True)
         super().__init__(
             policy,
             env,
@@ -97,10 +97,7 @@ class PNormDBRM(DBRM):
     def _residual_loss(self, delta: th.Tensor) -> th.Tensor:
         if self.p == 2.0:
             return super()._residual_loss(delta)
-        # (mean |δ|^p)^(2/p) = m² (mean |δ/m|^p)^(2/p), m = max |δ| constant: every |δ/m|^p <= 1
-        scale = delta.detach().abs().max().clamp_min(th.finfo(delta.dtype).tiny)
-        power_mean = (delta / scale).abs().pow(self.p).mean()
-        return scale.square() * power_mean.clamp_min(th.finfo(delta.dtype).tiny).pow(2.0 / self.p)
+        return power_mean_loss(delta.reshape(-1), self.p)
 
     def learn(
         self: SelfPNormDBRM,

@@ -7,6 +7,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.core import ActType, ObsType
 
+from sb3_dbrm.common.checks import probability
+
 SUPPORTED_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.Box)
 
 
@@ -35,13 +37,10 @@ class RandomActionWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
     """
 
     def __init__(self, env: gym.Env[ObsType, ActType], noise_level: float = 0.1) -> None:
-        try:
-            level = float(noise_level)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"noise_level must be a number in [0, 1], got {noise_level!r}") from error
-        # the negated test also rejects NaN
-        if not 0.0 <= level <= 1.0:
-            raise ValueError(f"noise_level must be in [0, 1], got {noise_level!r}")
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"RandomActionWrapper wraps a gymnasium.Env, got {env!r} ({type(env).__name__})")
+        # True and "0.3" are refused, np.float32(0.3) is accepted
+        level = probability("noise_level", noise_level)
         space = env.action_space
         if not isinstance(space, SUPPORTED_SPACES):
             raise TypeError(f"RandomActionWrapper supports Discrete, MultiDiscrete and Box action spaces, got {space}")
