@@ -1,11 +1,10 @@
 import os
-import tempfile
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_dbrm.common.evaluation import EnvFactory, MonteCarloEvaluation, VectorizedEvaluator
+from sb3_dbrm.common.evaluation import EnvFactory, MonteCarloEvaluation, VectorizedEvaluator, save_evaluations
 
 
 class ThesisEvalCallback(BaseCallback):
@@ -134,23 +133,4 @@ class ThesisEvalCallback(BaseCallback):
     def _save(self) -> None:
         """Write every evaluation so far to ``log_path``, atomically (a reader never sees a partial file)."""
         assert self.log_path is not None
-        directory = os.path.dirname(os.path.abspath(self.log_path))
-        os.makedirs(directory, exist_ok=True)
-        results = [result for _, result in self.evaluations]
-        fd, tmp_path = tempfile.mkstemp(dir=directory, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as file:
-                np.savez(
-                    file,
-                    timesteps=np.array([timestep for timestep, _ in self.evaluations], dtype=np.int64),
-                    results=np.stack([result.returns for result in results]),
-                    ep_lengths=np.stack([result.lengths for result in results]),
-                    mean=np.array([result.mean for result in results]),
-                    ci_low=np.array([result.ci_low for result in results]),
-                    ci_high=np.array([result.ci_high for result in results]),
-                )
-            os.replace(tmp_path, self.log_path)
-        except BaseException:
-            if os.path.exists(tmp_path):
-                os.remove(tmp_path)
-            raise
+        save_evaluations(self.log_path, self.evaluations)

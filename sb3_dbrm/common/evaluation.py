@@ -8,6 +8,8 @@ whichever comes first. A copy that finishes is not reset: it plays exactly one e
 """
 
 import inspect
+import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -83,6 +85,38 @@ def bootstrap_ci(
         **{rng_kwarg: rng},
     )
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def save_evaluations(path: str | os.PathLike, evaluations: list[tuple[int, MonteCarloEvaluation]]) -> None:
+    """
+    Write evaluations to an ``.npz`` atomically (a reader never sees a partial file).
+
+    Keys as SB3's ``EvalCallback``: ``timesteps``, ``results`` and ``ep_lengths`` (one row per evaluation),
+    plus ``mean``, ``ci_low`` and ``ci_high``.
+
+    :param path: destination
+    :param evaluations: ``(timestep, evaluation)`` pairs
+    """
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    results = [result for _, result in evaluations]
+    fd, tmp_path = tempfile.mkstemp(dir=directory, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as file:
+            np.savez(
+                file,
+                timesteps=np.array([timestep for timestep, _ in evaluations], dtype=np.int64),
+                results=np.stack([result.returns for result in results]),
+                ep_lengths=np.stack([result.lengths for result in results]),
+                mean=np.array([result.mean for result in results]),
+                ci_low=np.array([result.ci_low for result in results]),
+                ci_high=np.array([result.ci_high for result in results]),
+            )
+        os.replace(tmp_path, path)
+    except BaseException:
+        if os.path.exists(tmp_path):
+            os.remove(tmp_path)
+        raise
 
 
 class VectorizedEvaluator:

@@ -34,7 +34,7 @@ def bellman_residuals(
     next_q_values: th.Tensor,
     replay_data: ReplayBufferSamples | DictReplayBufferSamples,
     gamma: float,
-    residual_weight: float = 1.0,
+    residual_weight: float | th.Tensor = 1.0,
 ) -> th.Tensor:
     """
     δ = f(s, a) - r - γ (1 - done) max_a' f(s', a'), the residual inside L_D(f; f) (thesis Eq. 2.4).
@@ -45,10 +45,11 @@ def bellman_residuals(
     :param gamma: discount factor, used when the batch carries no per-sample discounts
     :param residual_weight: β of Baird's residual algorithm: the gradient through max_a' f(s', a') is
         scaled by β (1: full residual gradient, DBRM; 0: semi-gradient). The value of δ does not depend on β.
+        A tensor (shape (batch, 1)) gives each transition its own β: the fleet engine's members.
     :return: δ of shape (batch, 1)
     """
     discounts = replay_data.discounts if replay_data.discounts is not None else gamma
     next_v = next_q_values.max(dim=1, keepdim=True).values
-    if residual_weight != 1.0:
+    if isinstance(residual_weight, th.Tensor) or residual_weight != 1.0:
         next_v = residual_weight * next_v + (1.0 - residual_weight) * next_v.detach()
     return current_q - replay_data.rewards - (1 - replay_data.dones) * discounts * next_v
