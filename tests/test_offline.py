@@ -12,7 +12,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from sb3_dbrm import DBRM, PNormDBRM
 from sb3_dbrm.callbacks import ThesisEvalCallback
-from sb3_dbrm.offline import TransitionDataset, collect_dataset, to_replay_buffer, train_offline
+from sb3_dbrm.offline import DatasetError, TransitionDataset, collect_dataset, to_replay_buffer, train_offline
 
 ALGORITHMS = {DQN: dict(target_update_interval=10), DBRM: {}, PNormDBRM: dict(p=6)}
 SAME_SCALARS = {"train/loss", "train/bellman_residual", "train/q_mean", "train/n_updates", "eval/mc_return"}
@@ -139,3 +139,68 @@ def test_replay_buffer_holds_the_dataset(dataset, handle_timeout_termination):
     # a time-limit truncation bootstraps unless the model treats it as terminal
     expected = dataset.terminated | (truncated.truncated & (not handle_timeout_termination))
     np.testing.assert_array_equal(samples.dones.numpy().ravel(), expected)
+
+
+def _with(dataset, name, index, value):
+    array = getattr(dataset, name).copy()
+    array[index] = value
+    return array
+
+
+@pytest.mark.parametrize(
+    "name,index,value,message",
+    [
+        (
+            "rewards",
+            [3, 7, 9],
+            np.nan,
+            r"`rewards`: 3 of 400 transitions hold NaN or infinite values \(the first at index 3\)",
+        ),
+        ("observations", (2, 1), np.inf, r"`observations`: 1 of 400 transitions hold NaN or infinite values"),
+        ("next_observations", (5, 0), -np.inf, r"`next_observations`: 1 of 400 transitions hold NaN"),
+        (
+            "actions",
+            [5, 6],
+            7,
+            r"`actions`: 2 of 400 are not actions of Discrete\(2\) \(integers from 0 to 1; the first bad one is 7 at index 5",
+        ),
+        ("actions", 0, -1, r"`actions`: 1 of 400 are not actions of Discrete\(2\)"),
+    ],
+)
+def test_garbage_is_refused_in_memory_and_on_load(dataset, name, index, value, message, tmp_path):
+    with pytest.raises(DatasetError, match=message):
+        dataclasses.replace(dataset, **{name: _with(dataset, name, index, value)})
+    # written around the checks, as another program might: refused on load, naming the file
+    dataset.save(tmp_path / "data.npz")
+    arrays = dict(np.load(tmp_path / "data.npz"))
+    arrays[name] = _with(dataset, name, index, value)
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(DatasetError, match=r"bad\.npz: " + message):
+        train_offline(DBRM("MlpPolicy", "CartPole-v1"), tmp_path / "bad.npz", 5)
+
+
+def test_files_that_are_not_datasets_are_named(dataset, tmp_path):
+    (tmp_path / "garbage.npz").write_bytes(np.random.default_rng(0).bytes(300))
+    with pytest.raises(DatasetError, match=r"garbage.npz: not a dataset \(an .npz file, a zip archive of arrays"):
+        TransitionDataset.load(tmp_path / "garbage.npz")
+    np.savez(tmp_path / "partial.npz", observations=dataset.observations, actions=dataset.actions)
+    with pytest.raises(
+        DatasetError,
+        match=r"partial.npz: .* it lacks rewards, next_observations, .*format_version \(it holds: observations, actions\)",
+    ):
+        TransitionDataset.load(tmp_path / "partial.npz")
+    with pytest.raises(FileNotFoundError, match=r"none\.npz: no such dataset file"):
+        TransitionDataset.load(tmp_path / "none.npz")
+    dataset.save(tmp_path / "data.npz")
+    arrays = dict(np.load(tmp_path / "data.npz"))
+    np.savez(tmp_path / "v2.npz", **{**arrays, "format_version": np.array(2)})
+    with pytest.raises(DatasetError, match="dataset format version 2, this code reads version 1"):
+        TransitionDataset.load(tmp_path / "v2.npz")
+    np.savez(tmp_path / "space.npz", **{**arrays, "action_space": np.array('{"type": "Tuple"}')})
+    with pytest.raises(DatasetError, match=r"space\.npz: unknown space type 'Tuple'"):
+        TransitionDataset.load(tmp_path / "space.npz")
+    np.savez(tmp_path / "flags.npz", **{**arrays, "terminated": arrays["terminated"].astype(np.float32)})
+    with pytest.raises(DatasetError, match="`terminated`: expected booleans, got an array of dtype float32"):
+        TransitionDataset.load(tmp_path / "flags.npz")
+    with pytest.raises(DatasetError, match="`rewards` has 399 transitions, `observations` has 400"):
+        dataclasses.replace(dataset, rewards=dataset.rewards[:-1])

@@ -193,7 +193,7 @@ class DBRM(DQN):
         # Update learning rate according to schedule
         self._update_learning_rate(self.policy.optimizer)
 
-        for _ in range(gradient_steps):
+        for step in range(gradient_steps):
             # Sample replay buffer
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # Q(s, ·) and Q(s', ·) of the same online network f, in one forward pass
@@ -214,22 +214,55 @@ class DBRM(DQN):
             # Accumulated on the device: read back once per log dump, not once per update
             with th.no_grad():
                 self._train_stats += th.stack((loss, delta.square().mean(), current_q.mean()))
+                # the number of the first update whose loss is not finite (-1: none yet), also without a read-back
+                first = (self._first_nonfinite_update < 0) & ~loss.isfinite()
+                self._first_nonfinite_update = th.where(first, self._n_updates + step + 1, self._first_nonfinite_update)
         self._train_stats_count += gradient_steps
 
         # Increase update counter
         self._n_updates += gradient_steps
+        # Recorded at every call, as DQN does (the loss statistics wait for the log dump)
+        self.logger.record("train/n_updates", self._n_updates)
 
     def _reset_train_stats(self) -> None:
         self._train_stats = th.zeros(3, device=self.device)
         self._train_stats_count = 0
+        self._first_nonfinite_update = th.full((), -1, dtype=th.long, device=self.device)
+
+    def check_finite(self) -> None:
+        """
+        Stop a training whose loss or parameters have become NaN or infinite, naming the update.
+
+        Called at every log dump and at the end of :meth:`learn`: one read-back from the device, never one per update.
+
+        :raises FloatingPointError: naming the first update with a non-finite loss, or the last update if only the
+            parameters are non-finite
+        """
+        if self._train_stats_count == 0:
+            return
+        first = int(self._first_nonfinite_update)
+        if first < 0 and th.stack([param.isfinite().all() for param in self._clipped_parameters]).all():
+            return
+        name = type(self).__name__
+        where = (
+            f"the loss is not finite at update {first}"
+            if first >= 0
+            else f"the parameters are not finite after update {self._n_updates}"
+        )
+        raise FloatingPointError(
+            f"{name} stopped: {where} (of {self._n_updates}, {self.num_timesteps} timesteps). Look for NaN or infinite "
+            "rewards or observations in the data, or lower learning_rate or max_grad_norm."
+        )
 
     def record_train_stats(self) -> None:
         """
         Record (in the logger, for its next dump) the means of the training statistics since the last call.
 
-        Called by ``dump_logs``; callbacks that dump the logger themselves call it first.
+        Called by ``dump_logs``; callbacks that dump the logger themselves call it first. A non-finite loss or
+        parameter stops the training here (:meth:`check_finite`).
         """
         if self._train_stats_count > 0:
+            self.check_finite()
             loss, residual, q_mean = (self._train_stats / self._train_stats_count).tolist()
             self.logger.record("train/loss", loss)
             # mean δ² with the online network on both sides: the same definition as BellmanResidualCallback
@@ -251,7 +284,7 @@ class DBRM(DQN):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfDBRM:
-        return super().learn(
+        super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
@@ -259,6 +292,15 @@ class DBRM(DQN):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+        # the updates since the last log dump
+        self.check_finite()
+        return self
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_train_stats", "_train_stats_count", "_clipped_parameters"]
+        return [
+            *super()._excluded_save_params(),
+            "_train_stats",
+            "_train_stats_count",
+            "_first_nonfinite_update",
+            "_clipped_parameters",
+        ]

@@ -3,6 +3,7 @@
 import json
 import os
 import tempfile
+import zipfile
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -13,6 +14,11 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 FORMAT_VERSION = 1
 ARRAYS = ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")
+KEYS = (*ARRAYS, "observation_space", "action_space", "metadata", "format_version")
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be trained on: the message names the file or field and how many entries are wrong."""
 
 
 def space_to_json(space: spaces.Space) -> str:
@@ -44,15 +50,20 @@ def space_from_json(text: str) -> spaces.Space:
     :param text: JSON description
     :return: the space
     """
-    description = json.loads(text)
-    if description["type"] == "Box":
-        dtype = np.dtype(description["dtype"])
-        low = np.array(description["low"], dtype=dtype).reshape(description["shape"])
-        high = np.array(description["high"], dtype=dtype).reshape(description["shape"])
-        return spaces.Box(low=low, high=high, dtype=dtype)  # type: ignore[arg-type]
-    if description["type"] == "Discrete":
-        return spaces.Discrete(description["n"], start=description["start"])
-    raise ValueError(f"Unknown space type {description['type']!r}")
+    try:
+        description = json.loads(text)
+        if description["type"] == "Box":
+            dtype = np.dtype(description["dtype"])
+            low = np.array(description["low"], dtype=dtype).reshape(description["shape"])
+            high = np.array(description["high"], dtype=dtype).reshape(description["shape"])
+            return spaces.Box(low=low, high=high, dtype=dtype)  # type: ignore[arg-type]
+        if description["type"] == "Discrete":
+            return spaces.Discrete(description["n"], start=description["start"])
+    except (ValueError, TypeError, KeyError, AttributeError) as error:
+        raise DatasetError(
+            f"not a space description written by space_to_json ({type(error).__name__}: {error}): {text!r}"
+        ) from None
+    raise DatasetError(f"unknown space type {description['type']!r}; allowed: 'Box', 'Discrete'")
 
 
 @dataclass
@@ -86,10 +97,57 @@ class TransitionDataset:
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        n = len(self.observations)
-        for name in ARRAYS:
-            if len(getattr(self, name)) != n:
-                raise ValueError(f"`{name}` has {len(getattr(self, name))} transitions, `observations` has {n}")
+        self.validate()
+
+    def validate(self) -> None:
+        """
+        Refuse what no training should see: arrays of mismatched lengths or shapes, NaN or infinite observations or
+        rewards, actions outside the action space, flags that are not booleans.
+
+        Called on construction (so on :meth:`load` too).
+
+        :raises DatasetError: naming the field and how many of its entries are wrong
+        """
+        arrays = {name: np.asarray(getattr(self, name)) for name in ARRAYS}
+        n = len(arrays["observations"]) if arrays["observations"].ndim else 0
+        for name, array in arrays.items():
+            if array.ndim == 0 or len(array) != n:
+                raise DatasetError(f"`{name}` has {len(array) if array.ndim else 'no'} transitions, `observations` has {n}")
+            if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
+                raise DatasetError(f"`{name}`: expected numbers, got an array of dtype {array.dtype}")
+        if isinstance(self.observation_space, spaces.Box):
+            for name in ("observations", "next_observations"):
+                if arrays[name].shape[1:] != self.observation_space.shape:
+                    raise DatasetError(
+                        f"`{name}` has shape {arrays[name].shape}, expected (n, *{self.observation_space.shape}) "
+                        f"for the observation space {self.observation_space}"
+                    )
+        for name in ("rewards", "terminated", "truncated"):
+            if arrays[name].ndim != 1:
+                raise DatasetError(f"`{name}` has shape {arrays[name].shape}, expected ({n},)")
+        for name in ("terminated", "truncated"):
+            if arrays[name].dtype != np.bool_:
+                raise DatasetError(f"`{name}`: expected booleans, got an array of dtype {arrays[name].dtype}")
+        for name in ("observations", "next_observations", "rewards"):
+            bad = ~np.isfinite(arrays[name].reshape(n, -1).astype(np.float64)).all(axis=1)
+            if bad.any():
+                raise DatasetError(
+                    f"`{name}`: {int(bad.sum())} of {n} transitions hold NaN or infinite values (the first at index "
+                    f"{int(np.argmax(bad))}); no training on them"
+                )
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = arrays["actions"].reshape(n, -1).astype(np.float64)
+            if actions.shape[1] != 1:
+                raise DatasetError(f"`actions` has shape {arrays['actions'].shape}, expected ({n},) for {self.action_space}")
+            low, high = int(self.action_space.start), int(self.action_space.start + self.action_space.n - 1)
+            with np.errstate(invalid="ignore"):
+                bad = ((actions != np.round(actions)) | ~(actions >= low) | ~(actions <= high)).any(axis=1)
+            if bad.any():
+                raise DatasetError(
+                    f"`actions`: {int(bad.sum())} of {n} are not actions of {self.action_space} (integers from {low} to "
+                    f"{high}; the first bad one is {arrays['actions'].reshape(n)[np.argmax(bad)].item()!r} at index "
+                    f"{int(np.argmax(bad))})"
+                )
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -128,16 +186,48 @@ class TransitionDataset:
         :param path: the ``.npz`` file
         :return: the dataset
         """
-        with np.load(path, allow_pickle=False) as data:
-            version = int(data["format_version"])
-            if version != FORMAT_VERSION:
-                raise ValueError(f"{path}: dataset format version {version}, this code reads version {FORMAT_VERSION}")
-            return cls(
-                **{name: data[name] for name in ARRAYS},
-                observation_space=space_from_json(str(data["observation_space"])),
-                action_space=space_from_json(str(data["action_space"])),
-                metadata=json.loads(str(data["metadata"])),
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"{path}: no such dataset file")
+        if not zipfile.is_zipfile(path):
+            raise DatasetError(
+                f"{path}: not a dataset (an .npz file, a zip archive of arrays, written by TransitionDataset.save)"
             )
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [key for key in KEYS if key not in data.files]
+                if missing:
+                    raise DatasetError(
+                        f"{path}: not a dataset written by TransitionDataset.save: it lacks {', '.join(missing)} "
+                        f"(it holds: {', '.join(data.files) or 'nothing'})"
+                    )
+                entries = {key: data[key] for key in KEYS}
+                not_arrays = [key for key, value in entries.items() if not isinstance(value, np.ndarray)]
+                if not_arrays:
+                    raise DatasetError(f"{path}: {', '.join(not_arrays)} in the archive are not NumPy arrays (.npy)")
+                version = entries["format_version"]
+                if version.shape != () or not np.issubdtype(version.dtype, np.integer) or int(version) != FORMAT_VERSION:
+                    raise DatasetError(
+                        f"{path}: dataset format version {version.tolist()!r}, this code reads version {FORMAT_VERSION}"
+                    )
+                arrays = {name: entries[name] for name in ARRAYS}
+                descriptions = {name: str(entries[name]) for name in ("observation_space", "action_space", "metadata")}
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
+            if isinstance(error, DatasetError):
+                raise
+            raise DatasetError(f"{path}: cannot read the dataset ({type(error).__name__}: {error})") from None
+        try:
+            metadata = json.loads(descriptions["metadata"])
+        except json.JSONDecodeError as error:
+            raise DatasetError(f"{path}: `metadata` is not JSON ({error})") from None
+        try:
+            return cls(
+                **arrays,
+                observation_space=space_from_json(descriptions["observation_space"]),
+                action_space=space_from_json(descriptions["action_space"]),
+                metadata=metadata if isinstance(metadata, dict) else {"metadata": metadata},
+            )
+        except DatasetError as error:
+            raise DatasetError(f"{path}: {error}") from None
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
         """
