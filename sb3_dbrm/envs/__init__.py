@@ -2,7 +2,14 @@
 
 import gymnasium as gym
 
+from sb3_dbrm.envs.chain import ChainMDPEnv
+from sb3_dbrm.envs.counterexamples import BairdStarEnv, TwoStateCounterexampleEnv
 from sb3_dbrm.envs.noisy import DEFAULT_NOISE_LEVEL, NOISY_ENVS
+from sb3_dbrm.wrappers.double_sample import register_step_state
+
+# A step of these envs changes only `state`: DoubleSampleWrapper snapshots them without copying
+for _env_class in (ChainMDPEnv, TwoStateCounterexampleEnv, BairdStarEnv):
+    register_step_state(_env_class, ("state",))
 
 
 def register_envs() -> None:
