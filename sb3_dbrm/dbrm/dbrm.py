@@ -5,7 +5,13 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import (
+    DictReplayBufferSamples,
+    GymEnv,
+    MaybeCallback,
+    ReplayBufferSamples,
+    Schedule,
+)
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_dbrm.common import checks
@@ -187,6 +193,23 @@ class DBRM(DQN):
         # L_D(f; f) = mean δ² (thesis Eq. 2.4 with f' = f)
         return squared_loss(delta.reshape(-1))
 
+    def _batch_loss(
+        self, replay_data: ReplayBufferSamples | DictReplayBufferSamples
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        The objective on one sampled batch, with the residuals and the Q-values it came from.
+
+        :param replay_data: the batch
+        :return: ``(loss, delta, current_q)``: the scalar loss, δ and Q(s, a), each δ and Q of shape (batch, 1)
+        """
+        # Q(s, ·) and Q(s', ·) of the same online network f, in one forward pass
+        q_values, next_q_values = joint_q_values(self.q_net, replay_data.observations, replay_data.next_observations)
+        # Retrieve the q-values for the actions from the replay buffer
+        current_q = th.gather(q_values, dim=1, index=replay_data.actions.long())
+        # δ = f(s,a) - r - γ max_a' f(s',a'), gradient through both terms (β-weighted on the second)
+        delta = bellman_residuals(current_q, next_q_values, replay_data, self.gamma, self.residual_weight)
+        return self._residual_loss(delta), delta, current_q
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)
         self.policy.set_training_mode(True)
@@ -196,13 +219,7 @@ class DBRM(DQN):
         for step in range(gradient_steps):
             # Sample replay buffer
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            # Q(s, ·) and Q(s', ·) of the same online network f, in one forward pass
-            q_values, next_q_values = joint_q_values(self.q_net, replay_data.observations, replay_data.next_observations)
-            # Retrieve the q-values for the actions from the replay buffer
-            current_q = th.gather(q_values, dim=1, index=replay_data.actions.long())
-            # δ = f(s,a) - r - γ max_a' f(s',a'), gradient through both terms (β-weighted on the second)
-            delta = bellman_residuals(current_q, next_q_values, replay_data, self.gamma, self.residual_weight)
-            loss = self._residual_loss(delta)
+            loss, delta, current_q = self._batch_loss(replay_data)
 
             # Optimize the policy
             self.policy.optimizer.zero_grad()
