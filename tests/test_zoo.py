@@ -198,6 +198,19 @@ def test_two_processes_share_one_sqlite_study(tmp_path):
         (("-params", "policy_kwargs:'dict(activation_fn=nn.Tanhh)'"), "has no attribute 'Tanhh'"),
         (("--env", "Pendulum-v1"), "Hyperparameters not found for dbrm-Pendulum-v1"),
         (("-conf", "missing.yml"), "hyperparameter file not found: missing.yml"),
+        (("-n", "-5"), "-n/--n-timesteps must be an integer >= 1 (got -5)"),
+        (("--eval-episodes", "0"), "--eval-episodes must be an integer >= 1 (got 0)"),
+        (("-optimize", "--n-trials", "0"), "--n-trials must be an integer >= 1 (got 0)"),
+        (("--env-kwargs", "bogus:1"), "--env-kwargs: CartPole-v1 does not take {'bogus': 1}: TypeError:"),
+        (("--env-kwargs", "noise_level:high"), "--env-kwargs noise_level:high: the value 'high' is not a Python expression"),
+        (("-params", "gamma:2"), "`gamma` must be a number in [0, 1] (got 2)"),
+        (("-params", "batch_size:0"), "`batch_size` must be an integer >= 1 (got 0)"),
+        (("-params", "n_steps:10.5"), "n_steps=10.5 is a float, but n_steps takes int"),
+        (("-i", "none.zip"), "-i/--trained-agent none.zip: expected the path of a saved agent"),
+        (
+            ("--env", "sb3_dbrm/NoisyCartPole-v1", "--env-kwargs", "noise_level:2"),
+            "does not take {'noise_level': 2}: ValueError: `noise_level` must be a number in [0, 1] (got 2)",
+        ),
     ],
 )
 def test_refused_before_anything_is_written(args, message, tmp_path, capsys):
@@ -207,6 +220,31 @@ def test_refused_before_anything_is_written(args, message, tmp_path, capsys):
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "logs").exists()
+
+
+def test_dqn_entries_follow_the_same_rules(tmp_path, capsys):
+    argv = ["train", "--algo", "dqn", "--env", "CartPole-v1", "-f", str(tmp_path / "logs"), "-params", "max_grad_norm:-1"]
+    assert main([*argv, "-conf", str(hyperparams_path("dqn"))]) == 2
+    assert "dqn rejects these hyperparameters: `max_grad_norm` must be a number > 0 (got -1)" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ("-f nologs", "-f nologs: no such folder; no trained dbrm agent for CartPole-v1 there"),
+        ("-f logs --env Acrobot-v1", "no trained dbrm agent for Acrobot-v1 there"),
+        ("-f logs -n -5", "-n/--n-timesteps must be an integer >= 1 (got -5)"),
+        ("-f logs --env-kwargs bogus:1", "--env-kwargs: CartPole-v1 does not take {'bogus': 1}"),
+    ],
+)
+def test_enjoy_refuses_a_missing_agent(args, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "logs").mkdir()
+    assert main(["enjoy", "--algo", "dbrm", "--env", "CartPole-v1", *shlex.split(args)]) == 2
+    error = capsys.readouterr().err
+    assert message in error and "Traceback" not in error
+    assert list((tmp_path / "logs").iterdir()) == []
 
 
 def test_refused_entry_in_a_yaml_file(tmp_path, capsys):

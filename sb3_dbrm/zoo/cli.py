@@ -10,6 +10,8 @@ import argparse
 import contextlib
 import difflib
 import importlib
+import io
+import os
 import re
 import runpy
 import sys
@@ -21,7 +23,7 @@ import gymnasium as gym
 
 import sb3_dbrm  # noqa: F401  (registers the sb3_dbrm/... env ids)
 from sb3_dbrm.zoo.registry import HYPERPARAMS_DIR, hyperparams_path, register_algos
-from sb3_dbrm.zoo.validation import ZooConfigError
+from sb3_dbrm.zoo.validation import ZooConfigError, check_env_kwargs
 
 PROG = "sb3-dbrm-zoo"
 
@@ -56,15 +58,47 @@ def _run_script(command: str, args: list[str], script: Callable[[], Any]) -> int
     return 0
 
 
+def _evaluated(flag: str, items: list[str]) -> dict[str, Any]:
+    """rl-zoo3's ``key:value`` flags (``StoreDict``: each value is evaluated as Python), refused one by one."""
+    values: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition(":")
+        if not sep or not key.isidentifier():
+            raise ZooConfigError(f"{flag} {item}: expected key:value, e.g. noise_level:0.2")
+        try:
+            values[key] = eval(text)  # as rl-zoo3 does
+        except Exception as error:
+            raise ZooConfigError(
+                f"{flag} {item}: the value {text!r} is not a Python expression ({type(error).__name__}: {error}); "
+                f"a string needs quotes: {key}:\"'{text}'\""
+            ) from None
+    return values
+
+
 def _check_env(args: list[str]) -> None:
-    """Refuse an env id that is not registered, before rl-zoo3 starts (exact ``--env`` flags only)."""
+    """
+    Refuse an env id that is not registered, or env keyword arguments it does not take, before rl-zoo3 starts
+    (exact ``--env`` flags only).
+    """
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     parser.add_argument("--env")
     parser.add_argument("--gym-packages", nargs="+", default=[])
+    for flag in ("--env-kwargs", "--eval-env-kwargs", "-params", "--hyperparams"):
+        parser.add_argument(flag, nargs="+", default=[])
     known, _ = parser.parse_known_args(args)
     for module in known.gym_packages:
         importlib.import_module(module)
-    if known.env is None or known.env in gym.registry:
+    _evaluated("-params", known.params + known.hyperparams)
+    env_kwargs = [
+        _evaluated(flag, items)
+        for flag, items in (("--env-kwargs", known.env_kwargs), ("--eval-env-kwargs", known.eval_env_kwargs))
+    ]
+    if known.env is None:
+        return
+    if known.env in gym.registry:
+        for flag, kwargs in zip(("--env-kwargs", "--eval-env-kwargs"), env_kwargs, strict=True):
+            if kwargs:
+                check_env_kwargs(known.env, kwargs, flag)
         return
     close = difflib.get_close_matches(known.env, list(gym.registry), n=3)
     ours = sorted(env_id for env_id in gym.registry if env_id.startswith("sb3_dbrm/"))
@@ -76,6 +110,45 @@ def _check_env(args: list[str]) -> None:
     raise ZooConfigError(message)
 
 
+def _check_agent(args: list[str]) -> None:
+    """Refuse, for ``enjoy`` and ``record_video``, a run length or a log folder without the trained agent."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("-f", "--folder", default="rl-trained-agents")
+    parser.add_argument("--algo", default="ppo")
+    parser.add_argument("--env", default="CartPole-v1")
+    parser.add_argument("--exp-id", type=int, default=0)
+    parser.add_argument("-n", "--n-timesteps", type=int, default=1000)
+    parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("--load-best", action="store_true")
+    parser.add_argument("--load-checkpoint")
+    parser.add_argument("--load-last-checkpoint", action="store_true")
+    known, _ = parser.parse_known_args(args)
+    for flag, value in (("-n/--n-timesteps", known.n_timesteps), ("--n-envs", known.n_envs)):
+        if value < 1:
+            raise ZooConfigError(f"{flag} must be an integer >= 1 (got {value})")
+    if "rl-trained-agents" in known.folder:
+        return  # rl-zoo3 downloads those from its hub
+    from rl_zoo3.utils import EnvironmentName, get_model_path
+
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            get_model_path(
+                known.exp_id,
+                known.folder,
+                known.algo,
+                EnvironmentName(known.env),
+                known.load_best,
+                known.load_checkpoint,
+                known.load_last_checkpoint,
+            )
+    except (AssertionError, ValueError) as error:
+        hint = "" if os.path.isdir(known.folder) else f"-f {known.folder}: no such folder; "
+        raise ZooConfigError(
+            f"{hint}no trained {known.algo} agent for {known.env} there ({error}); "
+            f"train one first: {PROG} train --algo {known.algo} --env {known.env} -f {known.folder}"
+        ) from None
+
+
 def train(args: list[str]) -> int:
     """rl-zoo3's ``train``, with :class:`~sb3_dbrm.zoo.exp_manager.ZooExperimentManager`."""
     import rl_zoo3.train
@@ -83,6 +156,11 @@ def train(args: list[str]) -> int:
     from sb3_dbrm.zoo.exp_manager import ZooExperimentManager
 
     _check_env(args)
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("-i", "--trained-agent", default="")
+    agent = parser.parse_known_args(args)[0].trained_agent
+    if agent and not (agent.endswith(".zip") and os.path.isfile(agent)):
+        raise ZooConfigError(f"-i/--trained-agent {agent}: expected the path of a saved agent (an existing .zip file)")
     with _replaced(rl_zoo3.train, "ExperimentManager", ZooExperimentManager):
         return _run_script("train", args, rl_zoo3.train.train)
 
@@ -92,12 +170,14 @@ def enjoy(args: list[str]) -> int:
     import rl_zoo3.enjoy
 
     _check_env(args)
+    _check_agent(args)
     return _run_script("enjoy", args, rl_zoo3.enjoy.enjoy)
 
 
 def record_video(args: list[str]) -> int:
     """rl-zoo3's ``record_video`` (a ``__main__`` block there, so it runs as a module)."""
     _check_env(args)
+    _check_agent(args)
     return _run_script("record_video", args, lambda: runpy.run_module("rl_zoo3.record_video", run_name="__main__"))
 
 

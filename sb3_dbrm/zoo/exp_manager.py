@@ -14,7 +14,14 @@ from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.utils import ALGOS
 
 from sb3_dbrm.zoo.registry import ZOO_ALGOS, hyperparams_path
-from sb3_dbrm.zoo.validation import ZooConfigError, check_constructor_args, check_entry
+from sb3_dbrm.zoo.validation import (
+    FLAG_MINIMUMS,
+    ZooConfigError,
+    check_constructor_args,
+    check_entry,
+    check_env_kwargs,
+    check_flags,
+)
 
 
 class ZooExperimentManager(ExperimentManager):
@@ -33,6 +40,7 @@ class ZooExperimentManager(ExperimentManager):
 
     def __init__(self, *args: Any, config: str | None = None, **kwargs: Any) -> None:
         super().__init__(*args, config=config, **kwargs)
+        check_flags({name: getattr(self, name) for name in FLAG_MINIMUMS})
         if config is None and self.algo in ZOO_ALGOS:
             self.config = str(hyperparams_path(self.algo))
 
@@ -66,6 +74,10 @@ class ZooExperimentManager(ExperimentManager):
             # A wrapper, callback or policy_kwargs string that does not import or evaluate
             raise ZooConfigError(f"{self._where}: {type(error).__name__}: {error}") from error
         check_constructor_args(self.algo, ALGOS[self.algo], processed[0], self._where)
+        # the entry's env_kwargs, or the command line's over them
+        for where, env_kwargs in (("env_kwargs", self.env_kwargs), ("eval_env_kwargs", self.eval_env_kwargs)):
+            if env_kwargs:
+                check_env_kwargs(self.env_name.gym_id, env_kwargs, f"{self._where}: {where}")
         return processed
 
     def setup_experiment(self) -> Any:

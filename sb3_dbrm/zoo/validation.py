@@ -14,8 +14,11 @@ import types
 import typing
 from typing import Any
 
+import gymnasium as gym
 from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_dbrm.common.checks import check_dqn_params
 
 
 class ZooConfigError(ValueError):
@@ -207,6 +210,8 @@ def check_constructor_args(algo: str, algo_class: type[BaseAlgorithm], hyperpara
     if issubclass(algo_class, DQN):
         kwargs = {key: value for key, value in hyperparams.items() if key not in ZOO_KEYS}
         try:
+            # the rules DBRM's constructor applies, for DQN too (which would take gamma=2)
+            check_dqn_params(kwargs)
             algo_class(env=None, verbose=0, _init_setup_model=False, **kwargs)
         except (ValueError, TypeError, AssertionError) as error:
             raise ZooConfigError(f"{where}: {algo} rejects these hyperparameters: {error}") from error
@@ -224,3 +229,46 @@ def _is_linear_schedule(text: str) -> bool:
     # rl-zoo3 reads "lin_0.001" as a schedule from 0.001 to 0
     parts = text.split("_")
     return len(parts) == 2 and _is_number(parts[1])
+
+
+# Flags of rl-zoo3's train (ExperimentManager attributes) with the smallest value each takes, and values that mean "unset"
+FLAG_MINIMUMS: dict[str, tuple[str, int, tuple[int, ...]]] = {
+    "n_timesteps": ("-n/--n-timesteps", 1, (-1, 0)),  # -1 (train's default) and 0 (the manager's): the entry's n_timesteps
+    "n_eval_episodes": ("--eval-episodes", 1, ()),
+    "n_eval_envs": ("--n-eval-envs", 1, ()),
+    "n_trials": ("--n-trials", 1, ()),
+    "max_total_trials": ("--max-total-trials", 1, ()),
+    "n_jobs": ("--n-jobs", 1, ()),
+    "n_startup_trials": ("--n-startup-trials", 0, ()),
+    "n_evaluations": ("--n-evaluations", 1, ()),
+}
+
+
+def check_flags(values: dict[str, Any]) -> None:
+    """
+    Refuse flags of rl-zoo3's ``train`` whose values it would ignore or trip on later (``-n -5`` is ignored by it).
+
+    :param values: attribute name (see :data:`FLAG_MINIMUMS`) -> value; ``None`` is unset
+    :raises ZooConfigError: naming the flag, the value and what is allowed
+    """
+    for name, value in values.items():
+        flag, minimum, unset = FLAG_MINIMUMS[name]
+        if value is None or value in unset:
+            continue
+        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+            raise ZooConfigError(f"{flag} must be an integer >= {minimum} (got {value!r})")
+
+
+def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any], where: str) -> None:
+    """
+    Make the env once with its keyword arguments, so that one it does not take is refused before anything is written.
+
+    :param env_id: the env id
+    :param env_kwargs: its keyword arguments
+    :param where: the flag or entry they come from, for the message
+    :raises ZooConfigError: naming the env, the arguments and the env's complaint
+    """
+    try:
+        gym.make(env_id, **env_kwargs).close()
+    except Exception as error:
+        raise ZooConfigError(f"{where}: {env_id} does not take {env_kwargs}: {type(error).__name__}: {error}") from None
