@@ -1,0 +1,6 @@
+"""The fleet engine: K independent agents trained in lockstep in one process."""
+
+from sb3_dbrm.fleet.evaluation import FleetEvaluation
+from sb3_dbrm.fleet.fleet import Fleet
+
+__all__ = ["Fleet", "FleetEvaluation"]

@@ -1,0 +1,267 @@
+"""
+The fleet's replay buffers (one per member, stored as stacked tensors) and each member's own random streams.
+
+Every member adds one transition per step (the fleet steps in lockstep and never stores a transition that
+crosses an episode boundary), so the members share the write position and the fill level, as K SB3
+``ReplayBuffer`` of the same size would; offline, each member reads its own dataset (or a shared one).
+"""
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+
+# spawn keys of a member's streams, children of SeedSequence(member seed)
+SAMPLING_STREAM = 101
+EXPLORATION_STREAM = 102
+
+
+class FleetBatch(NamedTuple):
+    """
+    One minibatch per member, each of shape (K, batch, ...).
+
+    :param observations: s, (K, B, obs_dim)
+    :param actions: a, (K, B, 1) int64
+    :param next_observations: s', (K, B, obs_dim)
+    :param dones: 1 where s' is terminal (time-limit truncations are not, unless stored as terminal), (K, B, 1)
+    :param rewards: r, (K, B, 1)
+    """
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+
+
+class FleetReplayBuffer:
+    """
+    ``n_rows`` circular buffers of transitions, one per member (or one per dataset shared by members).
+
+    Time limits as SB3's ``ReplayBuffer`` with ``handle_timeout_termination``: a truncation that is not a
+    termination is stored with ``done = 0`` (the target bootstraps from s'), unless
+    ``handle_timeout_termination=False``, which stores every episode end as terminal.
+
+    :param n_rows: buffers (K online)
+    :param buffer_size: transitions per buffer
+    :param obs_dim: observation size
+    :param device: where the buffers live
+    :param handle_timeout_termination: bootstrap through time-limit truncations
+    """
+
+    def __init__(
+        self,
+        n_rows: int,
+        buffer_size: int,
+        obs_dim: int,
+        device: th.device | str = "cpu",
+        handle_timeout_termination: bool = True,
+    ) -> None:
+        self.n_rows = n_rows
+        self.buffer_size = buffer_size
+        self.device = th.device(device)
+        self.handle_timeout_termination = handle_timeout_termination
+        self.observations = th.zeros(n_rows, buffer_size, obs_dim, device=device)
+        self.next_observations = th.zeros(n_rows, buffer_size, obs_dim, device=device)
+        self.actions = th.zeros(n_rows, buffer_size, dtype=th.int64, device=device)
+        self.rewards = th.zeros(n_rows, buffer_size, device=device)
+        self.dones = th.zeros(n_rows, buffer_size, device=device)
+        self.pos = 0
+        self.full = False
+        # per-row fill level, for datasets of different lengths (None: all rows share pos / full)
+        self.row_sizes: th.Tensor | None = None
+
+    def size(self) -> int:
+        """Transitions in each buffer."""
+        return self.buffer_size if self.full else self.pos
+
+    def add(
+        self,
+        observations: np.ndarray,
+        next_observations: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+    ) -> None:
+        """
+        Store one transition in every buffer (arrays of shape (K, ...)).
+
+        :param observations: s
+        :param next_observations: s' (the real last observation at an episode's end)
+        :param actions: a
+        :param rewards: r
+        :param terminated: the episode ended in a terminal state
+        :param truncated: the episode ended at the time limit
+        """
+        done = terminated if self.handle_timeout_termination else np.logical_or(terminated, truncated)
+        pos, device = self.pos, self.device
+        self.observations[:, pos] = th.as_tensor(observations, device=device)
+        self.next_observations[:, pos] = th.as_tensor(next_observations, device=device)
+        self.actions[:, pos] = th.as_tensor(actions, device=device)
+        self.rewards[:, pos] = th.as_tensor(rewards, dtype=th.float32, device=device)
+        self.dones[:, pos] = th.as_tensor(done, dtype=th.float32, device=device)
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+            self.pos = 0
+
+    def sample(self, indices: th.Tensor, rows: th.Tensor | None = None) -> FleetBatch:
+        """
+        Gather each member's transitions.
+
+        :param indices: (K, B) positions in each member's buffer
+        :param rows: (K,) the buffer row each member reads (default: row k for member k)
+        :return: the batch
+        """
+        if rows is None:
+            rows = th.arange(indices.shape[0], device=indices.device)
+        flat = (indices + rows.unsqueeze(1) * self.buffer_size).reshape(-1)
+        k, b = indices.shape
+        obs_dim = self.observations.shape[-1]
+        return FleetBatch(
+            self.observations.view(-1, obs_dim).index_select(0, flat).view(k, b, obs_dim),
+            self.actions.view(-1).index_select(0, flat).view(k, b, 1),
+            self.next_observations.view(-1, obs_dim).index_select(0, flat).view(k, b, obs_dim),
+            self.dones.view(-1).index_select(0, flat).view(k, b, 1),
+            self.rewards.view(-1).index_select(0, flat).view(k, b, 1),
+        )
+
+    def member_arrays(self, row: int) -> dict[str, np.ndarray]:
+        """
+        Row ``row``'s stored transitions in insertion order, as numpy arrays.
+
+        :param row: the buffer row
+        :return: ``observations``, ``next_observations``, ``actions``, ``rewards``, ``dones``
+        """
+        size = self.size() if self.row_sizes is None else int(self.row_sizes[row])
+        order = np.arange(size) if not self.full else (np.arange(self.buffer_size) + self.pos) % self.buffer_size
+        arrays = {
+            "observations": self.observations[row],
+            "next_observations": self.next_observations[row],
+            "actions": self.actions[row],
+            "rewards": self.rewards[row],
+            "dones": self.dones[row],
+        }
+        return {name: value.cpu().numpy()[order] for name, value in arrays.items()}
+
+    def state_dict(self) -> dict:
+        """Everything, for a checkpoint."""
+        return {
+            "observations": self.observations,
+            "next_observations": self.next_observations,
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "dones": self.dones,
+            "pos": self.pos,
+            "full": self.full,
+            "row_sizes": self.row_sizes,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """
+        Restore a checkpoint's buffers.
+
+        :param state: from :meth:`state_dict`
+        """
+        for name in ("observations", "next_observations", "actions", "rewards", "dones"):
+            getattr(self, name).copy_(state[name])
+        self.pos, self.full, self.row_sizes = int(state["pos"]), bool(state["full"]), state["row_sizes"]
+
+
+class MemberStreams:
+    """
+    Each member's own random numbers: minibatch positions, and ε-greedy's coin and random action.
+
+    Member k draws from generators seeded with children of ``SeedSequence(seed_k)``, so its draws depend
+    on its seed only, not on the fleet it is in. Draws come in blocks (one numpy call per member per
+    ``block`` steps) and are handed out as tensors, one step at a time.
+
+    :param seeds: one seed per member
+    :param batch_size: transitions per minibatch
+    :param n_actions: size of the Discrete action space (actions ``start .. start + n - 1``)
+    :param action_start: the action space's ``start``
+    :param device: where the draws are handed out
+    :param block: steps per block
+    """
+
+    def __init__(
+        self,
+        seeds: Sequence[int],
+        batch_size: int,
+        n_actions: int,
+        action_start: int = 0,
+        device: th.device | str = "cpu",
+        block: int = 256,
+    ) -> None:
+        self.batch_size = batch_size
+        self.n_actions = n_actions
+        self.action_start = action_start
+        self.device = th.device(device)
+        self.block = block
+        self.sampling = [np.random.default_rng(np.random.SeedSequence(s, spawn_key=(SAMPLING_STREAM,))) for s in seeds]
+        self.exploration = [np.random.default_rng(np.random.SeedSequence(s, spawn_key=(EXPLORATION_STREAM,))) for s in seeds]
+        self._uniforms: th.Tensor | None = None  # (block, K, B) in [0, 1)
+        self._uniforms_at = 0
+        self._coins: np.ndarray | None = None  # (block, K)
+        self._random_actions: np.ndarray | None = None  # (block, K)
+        self._explore_at = 0
+
+    def indices(self, sizes: int | th.Tensor) -> th.Tensor:
+        """
+        One minibatch of positions per member, uniform over its buffer's first ``sizes`` entries.
+
+        :param sizes: the fill level (shared, or (K, 1) per member)
+        :return: (K, B) int64
+        """
+        if self._uniforms is None or self._uniforms_at == self.block:
+            draws = np.stack([rng.random((self.block, self.batch_size)) for rng in self.sampling], axis=1)
+            self._uniforms = th.as_tensor(draws, device=self.device)
+            self._uniforms_at = 0
+        uniforms = self._uniforms[self._uniforms_at]
+        self._uniforms_at += 1
+        return (uniforms * sizes).long()
+
+    def exploration_draws(self) -> tuple[np.ndarray, np.ndarray]:
+        """
+        This step's ε-greedy draws of every member: a uniform coin in [0, 1) and a uniform random action.
+
+        :return: ``(coins, random_actions)``, each shape (K,)
+        """
+        if self._coins is None or self._explore_at == self.block:
+            start, n = self.action_start, self.n_actions
+            self._coins = np.stack([rng.random(self.block) for rng in self.exploration], axis=1)
+            self._random_actions = np.stack([start + rng.integers(n, size=self.block) for rng in self.exploration], axis=1)
+            self._explore_at = 0
+        assert self._random_actions is not None
+        at = self._explore_at
+        self._explore_at += 1
+        return self._coins[at], self._random_actions[at]
+
+    def state_dict(self) -> dict:
+        """Generators and the unused part of the current blocks."""
+        return {
+            "sampling": [rng.bit_generator.state for rng in self.sampling],
+            "exploration": [rng.bit_generator.state for rng in self.exploration],
+            "uniforms": self._uniforms,
+            "uniforms_at": self._uniforms_at,
+            "coins": self._coins,
+            "random_actions": self._random_actions,
+            "explore_at": self._explore_at,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """
+        Restore from :meth:`state_dict`.
+
+        :param state: the state
+        """
+        for rng, rng_state in zip(self.sampling, state["sampling"], strict=True):
+            rng.bit_generator.state = rng_state
+        for rng, rng_state in zip(self.exploration, state["exploration"], strict=True):
+            rng.bit_generator.state = rng_state
+        self._uniforms = None if state["uniforms"] is None else state["uniforms"].to(self.device)
+        self._uniforms_at = int(state["uniforms_at"])
+        self._coins, self._random_actions = state["coins"], state["random_actions"]
+        self._explore_at = int(state["explore_at"])

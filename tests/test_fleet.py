@@ -1,0 +1,336 @@
+"""Each fleet member is its SB3 algorithm: updates, Adam, schedules, evaluation, saving, resuming, bad input."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import DQN
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm.common.evaluation import VectorizedEvaluator
+from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
+from sb3_dbrm.fleet.buffers import FleetBatch
+from sb3_dbrm.fleet.evaluation import FleetEvaluation
+from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, Fleet, make_member_env
+from sb3_dbrm.fleet.networks import clip_member_grad_norms
+from sb3_dbrm.offline import TransitionDataset
+
+CASES = {
+    "dqn": dict(algo="dqn"),
+    "dbrm": dict(algo="dbrm", vary={"residual_weight": [1.0, 0.5, 0.0]}),
+    "dbrm_huber": dict(algo="dbrm", loss="huber", vary={"learning_rate": [5e-4, 1e-3, 1e-2]}),
+    "pnorm_dbrm": dict(algo="pnorm_dbrm", vary={"p": [2.0, 6.0, 10.0]}),
+}
+CLASSES = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+
+
+def random_batch(fleet: Fleet, seed: int, reward_scales: list[float]) -> FleetBatch:
+    """A batch per member; larger rewards give larger gradients (so some members clip and others do not)."""
+    generator = th.Generator().manual_seed(seed)
+    k, b, d = fleet.n_members, fleet.batch_size, fleet.layer_sizes[0]
+    scales = th.tensor(reward_scales).repeat_interleave(k // len(reward_scales)).view(k, 1, 1)
+    return FleetBatch(
+        th.randn(k, b, d, generator=generator),
+        th.randint(int(fleet.action_space.n), (k, b, 1), generator=generator),
+        th.randn(k, b, d, generator=generator),
+        (th.rand(k, b, 1, generator=generator) < 0.2).float(),
+        th.randn(k, b, 1, generator=generator) * scales,
+    )
+
+
+def member_samples(batch: FleetBatch, k: int) -> ReplayBufferSamples:
+    return ReplayBufferSamples(
+        batch.observations[k], batch.actions[k], batch.next_observations[k], batch.dones[k], batch.rewards[k].reshape(-1, 1)
+    )
+
+
+def make_fleet(case: str, seeds: list[int], **kwargs) -> Fleet:
+    config = dict(CASES[case])
+    algo = config.pop("algo")
+    return Fleet(algo, "CartPole-v1", seeds=seeds, device="cpu", **{**config, **kwargs})
+
+
+def sb3_params(model: DQN) -> th.Tensor:
+    return th.cat([param.detach().flatten() for param in model.q_net.parameters()])
+
+
+def fleet_params(fleet: Fleet, k: int) -> th.Tensor:
+    model = fleet.member(k)
+    return sb3_params(model)
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_initialization_is_sb3s(case: str) -> None:
+    fleet = make_fleet(case, seeds=[3])
+    for k in range(fleet.n_members):
+        variant, seed = fleet.members[k]
+        model = CLASSES[fleet.algo]("MlpPolicy", make_member_env("CartPole-v1"), seed=seed, **fleet.variant_kwargs[variant])
+        th.testing.assert_close(fleet_params(fleet, k), sb3_params(model), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_updates_equal_sb3_train(case: str) -> None:
+    """Each update of member k equals its SB3 class's train() on the same weights and batch, Adam included."""
+    # a norm between the members' gradient norms on these batches: some members clip, others not
+    max_grad_norm = 0.4 if case in ("dqn", "dbrm_huber") else 1.0
+    fleet = make_fleet(case, seeds=[0] if "vary" in CASES[case] else [0, 1, 2], max_grad_norm=max_grad_norm)
+    models = [fleet.member(k) for k in range(fleet.n_members)]
+    if fleet.q_target is not None:
+        # a target network that differs from the online one
+        with th.no_grad():
+            fleet.q_target.flat.add_(0.05 * th.randn_like(fleet.q_target.flat))
+        models = [fleet.member(k) for k in range(fleet.n_members)]
+    for model in models:
+        model.set_logger(configure(None, []))
+    clipped = set()
+    for step in range(100):
+        batch = random_batch(fleet, step, reward_scales=[0.01, 1.0, 30.0])
+        # which members clip: their own norms against max_grad_norm
+        losses, _, _ = fleet.member_losses(batch)
+        fleet.q_net.flat.grad = None
+        losses.sum().backward()
+        norms = clip_member_grad_norms(fleet.q_net.flat.grad.clone(), fleet.max_grad_norm)
+        clipped.update(int(k) for k in th.nonzero(norms > fleet.max_grad_norm).flatten())
+        fleet.update(batch)
+        for k, model in enumerate(models):
+            model.replay_buffer.sample = lambda *args, k=k, batch=batch, **kwargs: member_samples(batch, k)
+            model.train(gradient_steps=1, batch_size=fleet.batch_size)
+        if step in (0, 99):
+            for k, model in enumerate(models):
+                th.testing.assert_close(fleet_params(fleet, k), sb3_params(model), rtol=0, atol=1e-6)
+    assert 0 < len(clipped) < fleet.n_members, "the test must clip some members and not others"
+
+
+def test_stacked_adam_is_k_independent_adams() -> None:
+    """A member's trajectory does not depend on the other members of its fleet."""
+    alone = make_fleet("dbrm", seeds=[5], vary={"residual_weight": [0.5]})
+    together = make_fleet("dbrm", seeds=[5], vary={"residual_weight": [1.0, 0.5, 0.0]})
+    for step in range(100):
+        batch = random_batch(together, step, reward_scales=[1.0, 1.0, 1.0])
+        together.update(batch)
+        alone.update(FleetBatch(*(tensor[1:2] for tensor in batch)))
+    th.testing.assert_close(together.q_net.flat[1], alone.q_net.flat[0], rtol=0, atol=0)
+
+
+def record_sb3_schedule(algo: str, total: int, **kwargs) -> dict[str, list]:
+    thesis = THESIS_DQN_HYPERPARAMS if algo == "dqn" else THESIS_HYPERPARAMS
+    model = CLASSES[algo]("MlpPolicy", make_member_env("CartPole-v1"), seed=0, **{**thesis, **kwargs})
+    record: dict[str, list] = {"eps": [], "train": [], "sync": []}
+    train = model.train
+
+    def recording_train(gradient_steps: int, batch_size: int = 100) -> None:
+        record["train"].append((model.num_timesteps, gradient_steps))
+        train(gradient_steps, batch_size)
+
+    model.train = recording_train
+    if algo == "dqn":
+        import stable_baselines3.dqn.dqn as dqn_module
+
+        polyak = dqn_module.polyak_update
+
+        def recording_polyak(*args, **kw):
+            if record["sync"][-1:] != [model.num_timesteps]:
+                record["sync"].append(model.num_timesteps)
+            polyak(*args, **kw)
+
+        dqn_module.polyak_update = recording_polyak
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Eps(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+    predict = model.predict
+
+    def recording_predict(*args, **kw):
+        record["eps"].append(model.exploration_rate)
+        return predict(*args, **kw)
+
+    model.predict = recording_predict
+    try:
+        model.learn(total, callback=Eps())
+    finally:
+        if algo == "dqn":
+            dqn_module.polyak_update = polyak
+    return record
+
+
+@pytest.mark.parametrize("algo", ["dqn", "dbrm"])
+def test_schedules_fire_when_sb3s_do(algo: str) -> None:
+    settings = dict(learning_starts=50, train_freq=4, gradient_steps=2, exploration_fraction=0.5)
+    if algo == "dqn":
+        settings["target_update_interval"] = 30
+    total = 300
+    expected = record_sb3_schedule(algo, total, **settings)
+    fleet = Fleet(algo, "CartPole-v1", seeds=[0, 1], device="cpu", **settings)
+    record: dict[str, list] = {"eps": [], "train": [], "sync": []}
+    actions, update, sync = fleet._actions, fleet.update, fleet._sync_target
+
+    def recording_actions(observations):
+        if fleet.num_timesteps >= fleet.learning_starts:  # SB3 calls predict only from then on
+            record["eps"].append(fleet.exploration_rate)
+        return actions(observations)
+
+    def recording_update(batch):
+        if record["train"] and record["train"][-1][0] == fleet.num_timesteps:
+            record["train"][-1] = (fleet.num_timesteps, record["train"][-1][1] + 1)
+        else:
+            record["train"].append((fleet.num_timesteps, 1))
+        update(batch)
+
+    def recording_sync():
+        record["sync"].append(fleet.num_timesteps)
+        sync()
+
+    fleet._actions, fleet.update, fleet._sync_target = recording_actions, recording_update, recording_sync
+    fleet.learn(total)
+    assert record["train"] == expected["train"]
+    assert record["train"][0] == (52, 2)  # the first rollout past learning_starts
+    np.testing.assert_allclose(record["eps"], expected["eps"], rtol=0, atol=1e-12)
+    if algo == "dqn":
+        # SB3 also syncs once at setup (num_timesteps 0), before any step
+        assert record["sync"] == [step for step in expected["sync"] if step > 0]
+        assert record["sync"][:3] == [30, 60, 90]
+
+
+def test_evaluation_equals_the_sb3_evaluator() -> None:
+    fleet = Fleet("dbrm", "sb3_dbrm/NoisyCartPole-v1", seeds=[4, 7], vary={"noise_level": [0.0, 0.3]}, device="cpu")
+    fleet.learn(1_500)
+    evaluation = FleetEvaluation("CartPole-v1", n_evals=2, n_episodes=12)
+    evaluation.schedule(0, 10, fleet.n_members)
+    results = evaluation.evaluate(fleet.q_values, 0, fleet.seeds, fleet.noise_levels, fleet.device)
+    for k, result in enumerate(results):
+        evaluator = VectorizedEvaluator(lambda k=k: make_member_env("CartPole-v1", fleet.noise_levels[k]), n_episodes=12)
+        expected = evaluator.evaluate(fleet.member(k), seed=np.random.SeedSequence(fleet.seeds[k], spawn_key=(0,)))
+        np.testing.assert_array_equal(result.returns, expected.returns)
+        np.testing.assert_array_equal(result.lengths, expected.lengths)
+        assert (result.ci_low, result.ci_high) == (expected.ci_low, expected.ci_high)
+
+
+@pytest.mark.parametrize("algo", ["dqn", "pnorm_dbrm"])
+def test_saved_member_loads_and_predicts_identically(algo: str, tmp_path: Path) -> None:
+    fleet = Fleet(algo, "Acrobot-v1", seeds=[0, 1], device="cpu")
+    fleet.learn(1_200)
+    files = fleet.save(tmp_path)
+    observations = np.random.default_rng(0).normal(size=(64, 6)).astype(np.float32)
+    for k, file in enumerate(files):
+        loaded = CLASSES[algo].load(file, device="cpu")
+        greedy = fleet.q_values(th.as_tensor(observations).unsqueeze(0).expand(fleet.n_members, -1, -1))[k].argmax(1)
+        np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], greedy.numpy())
+    assert (tmp_path / "fleet.json").exists()
+    # a member continues training as an ordinary SB3 model
+    model = fleet.member(1)
+    assert model.replay_buffer.size() == 1_200
+    model.learn(100, reset_num_timesteps=False)
+
+
+def test_learn_offline_logs_train_offlines_names_and_syncs_the_target(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    n = 500
+    from gymnasium import spaces
+
+    env = make_member_env("CartPole-v1")
+    obs = rng.normal(size=(n, 4)).astype(np.float32)
+    dataset = TransitionDataset(
+        obs,
+        rng.integers(2, size=n),
+        rng.normal(size=n).astype(np.float32),
+        rng.normal(size=(n, 4)).astype(np.float32),
+        rng.random(n) < 0.1,
+        np.zeros(n, dtype=bool),
+        env.observation_space,
+        spaces.Discrete(2),
+    )
+    fleet = Fleet("dqn", "CartPole-v1", seeds=[0, 1], device="cpu", target_update_interval=100)
+    syncs = []
+    sync = fleet._sync_target
+    fleet._sync_target = lambda: (syncs.append(fleet.num_timesteps), sync())
+    evaluation = FleetEvaluation("CartPole-v1", n_evals=3, n_episodes=5)
+    fleet.learn_offline(dataset, 400, evaluation=evaluation, log_interval=100)
+    assert syncs == [100, 200, 300, 400]
+    assert fleet.n_updates == 400
+    assert [timestep for timestep, _ in evaluation.evaluations[0]] == [0, 200, 400]
+    tags = set(fleet.logs.frame(0)["tag"])
+    assert {"train/loss", "train/bellman_residual", "train/q_mean", "train/n_updates", "eval/mc_return"} <= tags
+
+
+RESUME_SCRIPT = """
+import sys, numpy as np, torch as th
+th.set_num_threads(1)
+from sb3_dbrm.fleet.fleet import Fleet
+from sb3_dbrm.fleet.evaluation import FleetEvaluation
+fleet = Fleet("dbrm", "sb3_dbrm/NoisyCartPole-v1", seeds=[0, 1], vary={"noise_level": [0.1]}, device="cpu")
+evaluation = FleetEvaluation("sb3_dbrm/NoisyCartPole-v1", n_evals=3, n_episodes=5)
+fleet.learn(4_000, evaluation=evaluation, checkpoint_dir=sys.argv[1], checkpoint_interval=500, log_interval=250)
+returns = np.stack([np.stack([result.returns for _, result in member]) for member in evaluation.evaluations])
+np.savez(sys.argv[2], params=fleet.q_net.flat.detach().numpy(), returns=returns,
+         loss=fleet.logs.frame(0).query("tag == 'train/loss'")["value"].to_numpy())
+"""
+
+
+def test_killed_fleet_resumes_bit_identical(tmp_path: Path) -> None:
+    script = tmp_path / "run.py"
+    script.write_text(RESUME_SCRIPT)
+    command = [sys.executable, str(script)]
+    subprocess.run([*command, str(tmp_path / "straight"), str(tmp_path / "straight.npz")], check=True)
+    # the same run, killed with SIGKILL after its first checkpoint, then started again with the same command
+    resumed = [*command, str(tmp_path / "killed"), str(tmp_path / "resumed.npz")]
+    process = subprocess.Popen(resumed)
+    checkpoint = tmp_path / "killed" / CHECKPOINT_FILE
+    deadline = time.time() + 120
+    while not checkpoint.exists() and process.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    assert process.poll() is None, "the run ended before it could be killed"
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (tmp_path / "resumed.npz").exists()
+    subprocess.run(resumed, check=True)
+    straight, again = np.load(tmp_path / "straight.npz"), np.load(tmp_path / "resumed.npz")
+    for key in ("params", "returns", "loss"):
+        np.testing.assert_array_equal(straight[key], again[key])
+
+
+def test_checkpoint_of_another_fleet_is_refused(tmp_path: Path) -> None:
+    Fleet("dbrm", "CartPole-v1", seeds=[0], device="cpu").learn(200, checkpoint_dir=tmp_path)
+    with pytest.raises(ValueError, match="another fleet"):
+        Fleet("dbrm", "CartPole-v1", seeds=[1], device="cpu").learn(200, checkpoint_dir=tmp_path)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(seeds=[]), "`seeds` is empty"),
+        (dict(seeds=[0], vary={"gamma": [0.9]}), "`vary` keys must be among"),
+        (dict(seeds=[0], vary={"noise_level": [0.1, 0.2], "residual_weight": [1.0]}), "of one length"),
+        (dict(seeds=[0], vary={"p": [6]}), "`p` is a hyperparameter of pnorm_dbrm"),
+        (dict(seeds=[0], n_steps=3), "does not support the hyperparameter"),
+        (dict(seeds=[0], train_freq=(1, "episode")), "counts steps"),
+        (dict(seeds=[0], learning_rate=lambda _: 1e-3), "constant `learning_rate`"),
+        (dict(seeds=[True]), "non-negative integers"),
+    ],
+)
+def test_bad_input_is_refused_before_anything_runs(kwargs: dict, match: str, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=match):
+        Fleet("dbrm", "CartPole-v1", device="cpu", **kwargs)
+
+
+def test_non_discrete_action_space_is_refused() -> None:
+    with pytest.raises(TypeError, match="Discrete action space"):
+        Fleet("dbrm", "Pendulum-v1", seeds=[0], device="cpu")
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_fleet_learns_and_evaluates() -> None:
+    fleet = Fleet("dbrm", "CartPole-v1", seeds=[0, 1], device="cuda")
+    evaluation = FleetEvaluation("CartPole-v1", n_evals=2, n_episodes=5)
+    fleet.learn(1_500, evaluation=evaluation)
+    assert fleet.q_net.flat.device.type == "cuda"
+    assert len(evaluation.evaluations[1]) == 2
