@@ -14,6 +14,7 @@ import argparse
 import ast
 import copy
 import importlib
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +24,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from sb3_dbrm.common.checks import int_at_least
 from sb3_dbrm.wrappers import RandomActionWrapper
 
 
@@ -273,9 +275,9 @@ def main(argv: list[str]) -> int:
         metavar="KEY:VALUE",
         help="keyword arguments of the env; noise_level wraps an env that lacks it in RandomActionWrapper",
     )
-    parser.add_argument("--n-states", type=int, default=100, help="visited states to clone (default: 100)")
-    parser.add_argument("--n-repeats", type=int, default=10, help="clones per (state, action) (default: 10)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the env, the random policy and the clones")
+    parser.add_argument("--n-states", type=int_at_least(1), default=100, help="visited states to clone (default: 100)")
+    parser.add_argument("--n-repeats", type=int_at_least(2), default=10, help="clones per (state, action) (default: 10)")
+    parser.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the env, the random policy and the clones")
     parser.add_argument("--model", help="saved DQN-family model (.zip) whose V(s') gives epsilon_dtmn")
     parser.add_argument("--algo", choices=sorted(ALGOS), default="dbrm", help="class of --model (default: dbrm)")
     args = parser.parse_args(argv)
@@ -286,8 +288,19 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     model = None
     if args.model is not None:
+        # SB3's load also tries the path with .zip appended
+        if not any(os.path.isfile(path) for path in (args.model, f"{args.model}.zip")):
+            parser.error(f"--model {args.model}: no such file")
         module, _, cls = ALGOS[args.algo].partition(":")
-        model = getattr(importlib.import_module(module), cls).load(args.model, device="cpu")
+        try:
+            model = getattr(importlib.import_module(module), cls).load(args.model, device="cpu")
+        except Exception as error:  # a file that is not a saved model of that class
+            parser.error(f"--model {args.model}: not a saved {args.algo} model ({type(error).__name__}: {error})")
+        if model.observation_space != env.observation_space:
+            parser.error(
+                f"--model {args.model}: its observation space {model.observation_space} is not the env's "
+                f"{env.observation_space}"
+            )
     print(check(env, n_states=args.n_states, n_repeats=args.n_repeats, model=model, seed=args.seed))
     env.close()
     return 0

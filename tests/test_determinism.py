@@ -171,3 +171,28 @@ def test_cli_rejects_unknown_envs(capsys):
         main(["NoSuchEnv-v0"])
     assert exit_info.value.code == 2
     assert "NoSuchEnv" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--n-states", "-5"], "argument --n-states: expected an integer >= 1, got -5"),
+        (["--n-states", "ten"], "argument --n-states: expected an integer >= 1, got 'ten'"),
+        (["--n-repeats", "1"], "argument --n-repeats: expected an integer >= 2, got 1"),
+        (["--seed", "-1"], "argument --seed: expected an integer >= 0, got -1"),
+        (["--model", "none.zip"], "--model none.zip: no such file"),
+        (["--env-kwargs", "bogus:1"], "got an unexpected keyword argument 'bogus'"),
+        (["--env-kwargs", "noise_level:True"], "`noise_level` must be a number in [0, 1] (got True, a bool)"),
+        (["--model", "garbage.zip"], "--model garbage.zip: not a saved dbrm model"),
+        (["--model", "acrobot.zip", "--algo", "dqn"], "--model acrobot.zip: its observation space Box("),
+    ],
+)
+def test_cli_usage_errors_name_the_flag(args, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "garbage.zip").write_bytes(b"not a model")
+    DQN("MlpPolicy", "Acrobot-v1", buffer_size=1, device="cpu").save(tmp_path / "acrobot")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["CartPole-v1", *args])
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert message in error and "Traceback" not in error

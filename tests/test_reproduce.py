@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_dbrm.experiments.reproduce import EXPERIMENTS, PROFILES, main, profile_spec
+from sb3_dbrm.experiments.reproduce import PROFILES, main, profile_spec
 from sb3_dbrm.reports import thesis
 from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
 
@@ -122,9 +122,13 @@ def test_report_lists_every_claim(tmp_path):
 @pytest.mark.parametrize("profile", list(PROFILES))
 def test_every_profile_builds_valid_specs(experiment, profile):
     spec = profile_spec(experiment, profile)
-    assert spec.runs
-    if profile == "quick":
-        assert {run.seed for run in spec.runs} == ({0, 1} if experiment in ("factors", "timeouts") else {0, 1, 2})
+    seeds = {"thesis": set(range(10)), "quick": {0, 1, 2}, "smoke": {0, 1}}[profile]
+    if experiment in ("factors", "timeouts") and profile == "quick":
+        seeds = {0, 1}
+    assert {run.seed for run in spec.runs} == seeds
+    # one run per point of the grid, each seed with the same runs
+    per_seed = {seed: sorted(run.run_id.replace(f"seed{seed}", "") for run in spec.runs if run.seed == seed) for seed in seeds}
+    assert len(spec.runs) == len(seeds) * len(per_seed[0]) and len({tuple(runs) for runs in per_seed.values()}) == 1
 
 
 def test_factor_sweeps_change_one_thing_from_the_onpolicy_dbrm():
@@ -151,15 +155,25 @@ def test_chain_experiment_from_the_command_line(tmp_path, capsys):
     assert (tmp_path / "fig4_4_chain.png").exists() and "Chain MDP" in (tmp_path / "REPORT.md").read_text()
 
 
-def test_bad_arguments(tmp_path):
-    with pytest.raises(SystemExit):
-        main(["nonsense", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit):
-        main(["all", "--profile", "huge", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit):
-        main(["all", "--workers", "0", "--out", str(tmp_path / "x")])
-    assert not (tmp_path / "x").exists()
-    assert set(EXPERIMENTS) == {"onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors"}
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["nonsense"], "argument EXPERIMENT: invalid choice: 'nonsense'"),
+        (["all", "--profile", "huge"], "argument --profile: invalid choice: 'huge'"),
+        (["all", "--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
+        (["all", "--out", "FILE"], "argument --out: FILE is a file, not a folder"),
+        (["all", "--out", "FILE/sub"], "argument --out: FILE/sub is under "),
+        (["all", "--address", "auto"], "--address is for --executor ray"),
+    ],
+)
+def test_bad_arguments_are_usage_errors_and_write_nothing(args, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "FILE").write_text("mine")
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["FILE"] and (tmp_path / "FILE").read_text() == "mine"
 
 
 @pytest.mark.slow

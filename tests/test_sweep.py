@@ -71,6 +71,17 @@ BAD_SPECS = [
     ({"hyperparams": {"a2c": {}}}, "hyperparams: unknown algorithm 'a2c'"),
     ({"epochs": 3}, "spec: unknown key 'epochs'; allowed keys: name, mode, n_timesteps"),
     ({"name": False}, "YAML reads a bare on/off/yes/no as a boolean"),
+    ({"hyperparams": {"dbrm": {"gamma": 2}}}, "hyperparams.dbrm: `gamma` must be a number in [0, 1] (got 2)"),
+    ({"hyperparams": {"dqn": {"buffer_size": -5}}}, "hyperparams.dqn: `buffer_size` must be an integer >= 1 (got -5)"),
+    ({"hyperparams": {"dqn": {"max_grad_norm": -1}}}, "hyperparams.dqn: `max_grad_norm` must be a number > 0 (got -1)"),
+    ({"hyperparams": {"dbrm": {"batch_size": 0}}}, "hyperparams.dbrm: `batch_size` must be an integer >= 1 (got 0)"),
+    ({"hyperparams": {"dbrm": {"tau": 0.5}}}, "hyperparams.dbrm: DBRM has no target network: `tau` must be None"),
+    (
+        {"grid": {"algo": ["dbrm"], "env": ["CartPole-v1"], "residual_weight": [1.5]}},
+        "grid.residual_weight: `residual_weight`",
+    ),
+    ({"grid": {"algo": [["dqn"]], "env": ["CartPole-v1"]}}, "grid.algo: unknown algorithm ['dqn']; allowed values:"),
+    ({"n_timesteps": {"CartPole-v1": 100, "Acrobot-v1": 100}}, "n_timesteps: 'Acrobot-v1' is not an env of the grid"),
 ]
 
 
@@ -80,6 +91,25 @@ def test_bad_spec_fails_before_anything_runs(changes, message, tmp_path, capsys)
     assert main([str(spec), "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--out", "FILE"], "argument --out: FILE is a file, not a folder"),
+        (["--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
+        (["--address", "auto"], "--address is for --executor ray"),
+    ],
+)
+def test_bad_arguments_are_usage_errors_and_write_nothing(args, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    spec = write_spec(tmp_path / "spec.yml", tiny_spec())
+    (tmp_path / "FILE").write_text("mine")
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(spec), *args])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["FILE", "spec.yml"]
 
 
 def test_offline_dataset_settings_are_checked():

@@ -8,8 +8,10 @@ plain Python type (``np.int64(6)`` is the integer 6, ``np.float32(0.5)`` the flo
 refused (``True`` is not a number, the string ``"0.3"`` is not a number).
 """
 
+import argparse
 import math
 import numbers
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -177,3 +179,42 @@ def check_dqn_params(params: dict[str, Any]) -> dict[str, Any]:
     :raises ValueError: naming the first parameter refused, its value and what is allowed
     """
     return {name: DQN_RULES[name](name, value) if name in DQN_RULES else value for name, value in params.items()}
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """
+    An ``argparse`` type: an integer >= ``minimum``, else a usage error (exit status 2) naming the flag and the value.
+
+    :param minimum: the smallest value allowed
+    :return: the converter
+    """
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+
+    convert.__name__ = f"integer >= {minimum}"
+    return convert
+
+
+def output_folder(text: str) -> str:
+    """
+    An ``argparse`` type: a folder to write into, existing or not, but not a file nor under one.
+
+    :param text: the path
+    :return: the path unchanged
+    """
+    path = os.path.abspath(text)
+    while not os.path.exists(path) and os.path.dirname(path) != path:
+        path = os.path.dirname(path)
+    if not os.path.isdir(path):
+        where = "is" if path == os.path.abspath(text) else f"is under {path}, which is"
+        raise argparse.ArgumentTypeError(f"{text} {where} a file, not a folder")
+    if not os.access(path, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: {path} is not writable")
+    return text

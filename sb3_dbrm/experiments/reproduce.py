@@ -19,6 +19,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
+from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import SpecError, SweepSpec, parse_spec
@@ -278,21 +279,29 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sb3_dbrm reproduce", description=__doc__)
     parser.add_argument("experiments", nargs="*", default=["all"], choices=[*EXPERIMENTS, "all"], metavar="EXPERIMENT")
     parser.add_argument("--profile", choices=list(PROFILES), default="quick")
-    parser.add_argument("--out", default=None, help="output folder (default: results/PROFILE)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--out", type=output_folder, default=None, help="output folder (default: results/PROFILE)")
+    parser.add_argument("--workers", type=int_at_least(1), default=os.cpu_count() or 1)
     parser.add_argument("--executor", choices=EXECUTORS, default="process")
     parser.add_argument("--address", default=None, help="Ray cluster address (auto or HOST:PORT)")
     args = parser.parse_args(argv)
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1 (got {args.workers})")
+    if args.address is not None and args.executor != "ray":
+        parser.error("--address is for --executor ray")
+    if args.out is None:
+        try:
+            args.out = output_folder(f"results/{args.profile}")
+        except argparse.ArgumentTypeError as error:
+            parser.error(f"argument --out: {error}")
+    if args.executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            parser.error("--executor ray needs Ray: pip install 'sb3-dbrm[ray]'")
     experiments = list(EXPERIMENTS) if "all" in args.experiments else list(dict.fromkeys(args.experiments))
     try:
         for experiment in experiments:  # every spec is checked before anything runs
             for name in {experiment, *NEEDS.get(experiment, ())} & set(SPEC_FILES):
                 profile_spec(name, args.profile)
-        claims = reproduce(
-            experiments, args.profile, args.out or f"results/{args.profile}", args.workers, args.executor, args.address
-        )
+        claims = reproduce(experiments, args.profile, args.out, args.workers, args.executor, args.address)
     except SpecError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

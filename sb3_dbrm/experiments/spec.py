@@ -27,6 +27,7 @@ from stable_baselines3 import DQN
 from torch import nn
 
 from sb3_dbrm import DBRM, PNormDBRM  # importing sb3_dbrm registers its environments
+from sb3_dbrm.common.checks import check_dqn_params
 
 ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
 MODES = ("online", "offline")
@@ -303,7 +304,21 @@ def _check_hyperparams(algo: str, hyperparams: Any, key: str) -> dict[str, Any]:
             annotation = parameters[name].annotation
             expected = getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
             raise SpecError(f"{key}.{name}: expected {expected}, got {value!r} ({type(value).__name__})")
+    _check_values(algo, hyperparams, key)
     return hyperparams
+
+
+def _check_values(algo: str, hyperparams: dict[str, Any], key: str) -> None:
+    """The values' ranges, by the rules the constructors apply (DQN's too), and the constructor's own checks."""
+    kwargs = dict(hyperparams)
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    try:
+        check_dqn_params(kwargs)
+        # without an env nor networks: only the constructor's checks run (DBRM's tau, PNormDBRM's p, ...)
+        ALGORITHMS[algo](kwargs.pop("policy", "MlpPolicy"), env=None, verbose=0, _init_setup_model=False, **kwargs)
+    except (ValueError, TypeError, AssertionError) as error:
+        raise SpecError(f"{key}: {error}") from None
 
 
 def _check_env(env_id: Any, key: str) -> str:
@@ -412,7 +427,7 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
     grid.setdefault("seed", [0])
     values = {key: _grid_values(grid, key) for key in grid}
     for algo in values["algo"]:
-        if algo not in ALGORITHMS:
+        if not isinstance(algo, str) or algo not in ALGORITHMS:
             raise SpecError(f"grid.algo: unknown algorithm {algo!r}; allowed values: {', '.join(ALGORITHMS)}")
     for env_id in values["env"]:
         _check_env(env_id, "grid.env")
@@ -450,6 +465,9 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
         for env_id in values["env"]:
             if env_id not in n_timesteps:
                 raise SpecError(f"n_timesteps: no entry for {env_id!r}; keys needed: {', '.join(values['env'])}")
+        for env_id in n_timesteps:
+            if env_id not in values["env"]:
+                raise SpecError(f"n_timesteps: {env_id!r} is not an env of the grid; keys allowed: {', '.join(values['env'])}")
         timesteps = {env_id: _positive_int(n_timesteps[env_id], f"n_timesteps.{env_id}") for env_id in values["env"]}
     else:
         timesteps = dict.fromkeys(values["env"], _positive_int(n_timesteps, "n_timesteps"))
@@ -507,7 +525,7 @@ def _parse_dataset(section: Any, mode: str, hyperparams: dict[str, dict[str, Any
     _check_keys(section, DATASET_DEFAULTS, "dataset")
     settings = {**DATASET_DEFAULTS, **section}
     algo = settings["algo"]
-    if algo not in ALGORITHMS:
+    if not isinstance(algo, str) or algo not in ALGORITHMS:
         raise SpecError(f"dataset.algo: unknown algorithm {algo!r}; allowed values: {', '.join(ALGORITHMS)}")
     if settings["policy"] not in DATASET_POLICIES:
         raise SpecError(

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
 from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig, SpecError, SweepSpec, load_spec
@@ -236,14 +237,14 @@ def main(argv: list[str] | None = None) -> int:
         description="Run a sweep's grid of runs in parallel, resumably (see docs/experiments.md).",
     )
     parser.add_argument("spec", help="the sweep's YAML spec")
-    parser.add_argument("--out", default="results", help="output root (default: results)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: CPU count)")
+    parser.add_argument("--out", type=output_folder, default="results", help="output root (default: results)")
+    parser.add_argument(
+        "--workers", type=int_at_least(1), default=os.cpu_count() or 1, help="parallel runs (default: CPU count)"
+    )
     parser.add_argument("--executor", choices=EXECUTORS, default="process", help="local process pool (default) or Ray")
     parser.add_argument("--address", default=None, help="Ray cluster address, auto or HOST:PORT (default: a local Ray)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar nor per-run lines")
     args = parser.parse_args(argv)
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1 (got {args.workers})")
     if args.address is not None and args.executor != "ray":
         parser.error("--address is for --executor ray")
     if args.executor == "ray":

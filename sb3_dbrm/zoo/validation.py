@@ -10,6 +10,7 @@ tuples, dicts, classes, callables, unions of these); anything more complex is le
 import collections.abc
 import difflib
 import inspect
+import math
 import types
 import typing
 from typing import Any
@@ -18,6 +19,7 @@ import gymnasium as gym
 from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_dbrm.common import checks
 from sb3_dbrm.common.checks import check_dqn_params
 
 
@@ -38,6 +40,14 @@ ZOO_KEYS: dict[str, Any] = {
     "monitor_kwargs": dict | str,
     "noise_type": str,
     "noise_std": float,
+}
+
+# The ranges of those that are numbers
+ZOO_RANGES: dict[str, Any] = {
+    "n_timesteps": lambda name, value: checks.real(name, value, 1.0, math.inf, high_open=True),
+    "n_envs": lambda name, value: checks.integer(name, value, minimum=1),
+    "frame_stack": lambda name, value: checks.integer(name, value, minimum=1),
+    "noise_std": lambda name, value: checks.real(name, value, 0.0, math.inf, high_open=True),
 }
 
 # Constructor parameters that the zoo command sets from its own flags
@@ -165,6 +175,12 @@ def check_entry(
             continue
         if not accepts(annotation, value):
             raise _type_error(where, key, value, annotation)
+
+        if key in ZOO_RANGES:
+            try:
+                ZOO_RANGES[key](key, value)
+            except ValueError as error:
+                raise ZooConfigError(f"{where}: {error}") from None
 
     required = [name for name, param in params.items() if param.default is inspect.Parameter.empty]
     missing = [name for name in required if name not in hyperparams]
