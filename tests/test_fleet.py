@@ -86,7 +86,8 @@ def test_updates_equal_sb3_train(case: str) -> None:
     if fleet.q_target is not None:
         # a target network that differs from the online one
         with th.no_grad():
-            fleet.q_target.flat.add_(0.05 * th.randn_like(fleet.q_target.flat))
+            for param in fleet.q_target.stacked_parameters():
+                param.add_(0.05 * th.randn_like(param))
         models = [fleet.member(k) for k in range(fleet.n_members)]
     for model in models:
         model.set_logger(configure(None, []))
@@ -95,9 +96,9 @@ def test_updates_equal_sb3_train(case: str) -> None:
         batch = random_batch(fleet, step, reward_scales=[0.01, 1.0, 30.0])
         # which members clip: their own norms against max_grad_norm
         losses, _, _ = fleet.member_losses(batch)
-        fleet.q_net.flat.grad = None
-        losses.sum().backward()
-        norms = clip_member_grad_norms(fleet.q_net.flat.grad.clone(), fleet.max_grad_norm)
+        params = fleet.q_net.stacked_parameters()
+        grads = th.autograd.grad(losses.sum(), params)
+        norms = clip_member_grad_norms([grad.clone() for grad in grads], fleet.max_grad_norm)
         clipped.update(int(k) for k in th.nonzero(norms > fleet.max_grad_norm).flatten())
         fleet.update(batch)
         for k, model in enumerate(models):
@@ -117,7 +118,7 @@ def test_stacked_adam_is_k_independent_adams() -> None:
         batch = random_batch(together, step, reward_scales=[1.0, 1.0, 1.0])
         together.update(batch)
         alone.update(FleetBatch(*(tensor[1:2] for tensor in batch)))
-    th.testing.assert_close(together.q_net.flat[1], alone.q_net.flat[0], rtol=0, atol=0)
+    th.testing.assert_close(together.q_net.flat()[1], alone.q_net.flat()[0], rtol=0, atol=0)
 
 
 def record_sb3_schedule(algo: str, total: int, **kwargs) -> dict[str, list]:
@@ -271,7 +272,7 @@ fleet = Fleet("dbrm", "sb3_dbrm/NoisyCartPole-v1", seeds=[0, 1], vary={"noise_le
 evaluation = FleetEvaluation("sb3_dbrm/NoisyCartPole-v1", n_evals=3, n_episodes=5)
 fleet.learn(4_000, evaluation=evaluation, checkpoint_dir=sys.argv[1], checkpoint_interval=500, log_interval=250)
 returns = np.stack([np.stack([result.returns for _, result in member]) for member in evaluation.evaluations])
-np.savez(sys.argv[2], params=fleet.q_net.flat.detach().numpy(), returns=returns,
+np.savez(sys.argv[2], params=fleet.q_net.flat().numpy(), returns=returns,
          loss=fleet.logs.frame(0).query("tag == 'train/loss'")["value"].to_numpy())
 """
 
@@ -332,5 +333,5 @@ def test_cuda_fleet_learns_and_evaluates() -> None:
     fleet = Fleet("dbrm", "CartPole-v1", seeds=[0, 1], device="cuda")
     evaluation = FleetEvaluation("CartPole-v1", n_evals=2, n_episodes=5)
     fleet.learn(1_500, evaluation=evaluation)
-    assert fleet.q_net.flat.device.type == "cuda"
+    assert fleet.q_net.weights[0].device.type == "cuda"
     assert len(evaluation.evaluations[1]) == 2

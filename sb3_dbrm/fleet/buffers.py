@@ -39,6 +39,10 @@ class FleetReplayBuffer:
     """
     ``n_rows`` circular buffers of transitions, one per member (or one per dataset shared by members).
 
+    A transition is one row of a (n_rows, buffer_size, 2 obs_dim + 3) float32 tensor: s, s', a, r, done,
+    so that a minibatch is one gather of whole rows (one cache line each), not one per field. Actions are
+    stored as floats, exact for any Discrete space of fewer than 2^24 actions.
+
     Time limits as SB3's ``ReplayBuffer`` with ``handle_timeout_termination``: a truncation that is not a
     termination is stored with ``done = 0`` (the target bootstraps from s'), unless
     ``handle_timeout_termination=False``, which stores every episode end as terminal.
@@ -60,13 +64,10 @@ class FleetReplayBuffer:
     ) -> None:
         self.n_rows = n_rows
         self.buffer_size = buffer_size
+        self.obs_dim = obs_dim
         self.device = th.device(device)
         self.handle_timeout_termination = handle_timeout_termination
-        self.observations = th.zeros(n_rows, buffer_size, obs_dim, device=device)
-        self.next_observations = th.zeros(n_rows, buffer_size, obs_dim, device=device)
-        self.actions = th.zeros(n_rows, buffer_size, dtype=th.int64, device=device)
-        self.rewards = th.zeros(n_rows, buffer_size, device=device)
-        self.dones = th.zeros(n_rows, buffer_size, device=device)
+        self.data = th.zeros(n_rows, buffer_size, 2 * obs_dim + 3, device=device)
         self.pos = 0
         self.full = False
         # per-row fill level, for datasets of different lengths (None: all rows share pos / full)
@@ -96,16 +97,37 @@ class FleetReplayBuffer:
         :param truncated: the episode ended at the time limit
         """
         done = terminated if self.handle_timeout_termination else np.logical_or(terminated, truncated)
-        pos, device = self.pos, self.device
-        self.observations[:, pos] = th.as_tensor(observations, device=device)
-        self.next_observations[:, pos] = th.as_tensor(next_observations, device=device)
-        self.actions[:, pos] = th.as_tensor(actions, device=device)
-        self.rewards[:, pos] = th.as_tensor(rewards, dtype=th.float32, device=device)
-        self.dones[:, pos] = th.as_tensor(done, dtype=th.float32, device=device)
+        row = np.concatenate(
+            [observations, next_observations, np.stack([actions, rewards, done], axis=1)], axis=1, dtype=np.float32
+        )
+        self.data[:, self.pos] = th.from_numpy(row).to(self.device)
         self.pos += 1
         if self.pos == self.buffer_size:
             self.full = True
             self.pos = 0
+
+    def fill_row(
+        self,
+        row: int,
+        observations: np.ndarray,
+        next_observations: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+    ) -> None:
+        """
+        Write a whole dataset into buffer ``row`` (from its start).
+
+        :param row: the buffer row
+        :param observations: s, (n, obs_dim)
+        :param next_observations: s', (n, obs_dim)
+        :param actions: a, (n,)
+        :param rewards: r, (n,)
+        :param dones: whether s' is terminal for the target, (n,)
+        """
+        n = len(actions)
+        columns = [observations.reshape(n, -1), next_observations.reshape(n, -1), np.stack([actions, rewards, dones], 1)]
+        self.data[row, :n] = th.from_numpy(np.concatenate(columns, axis=1, dtype=np.float32)).to(self.device)
 
     def sample(self, indices: th.Tensor, rows: th.Tensor | None = None) -> FleetBatch:
         """
@@ -117,15 +139,16 @@ class FleetReplayBuffer:
         """
         if rows is None:
             rows = th.arange(indices.shape[0], device=indices.device)
-        flat = (indices + rows.unsqueeze(1) * self.buffer_size).reshape(-1)
         k, b = indices.shape
-        obs_dim = self.observations.shape[-1]
+        d = self.obs_dim
+        flat = (indices + rows.unsqueeze(1) * self.buffer_size).view(-1)
+        batch = self.data.view(-1, 2 * d + 3).index_select(0, flat).view(k, b, 2 * d + 3)
         return FleetBatch(
-            self.observations.view(-1, obs_dim).index_select(0, flat).view(k, b, obs_dim),
-            self.actions.view(-1).index_select(0, flat).view(k, b, 1),
-            self.next_observations.view(-1, obs_dim).index_select(0, flat).view(k, b, obs_dim),
-            self.dones.view(-1).index_select(0, flat).view(k, b, 1),
-            self.rewards.view(-1).index_select(0, flat).view(k, b, 1),
+            batch[..., :d],
+            batch[..., 2 * d : 2 * d + 1].long(),
+            batch[..., d : 2 * d],
+            batch[..., 2 * d + 2 : 2 * d + 3],
+            batch[..., 2 * d + 1 : 2 * d + 2],
         )
 
     def member_arrays(self, row: int) -> dict[str, np.ndarray]:
@@ -137,27 +160,18 @@ class FleetReplayBuffer:
         """
         size = self.size() if self.row_sizes is None else int(self.row_sizes[row])
         order = np.arange(size) if not self.full else (np.arange(self.buffer_size) + self.pos) % self.buffer_size
-        arrays = {
-            "observations": self.observations[row],
-            "next_observations": self.next_observations[row],
-            "actions": self.actions[row],
-            "rewards": self.rewards[row],
-            "dones": self.dones[row],
+        data, d = self.data[row].cpu().numpy()[order], self.obs_dim
+        return {
+            "observations": data[:, :d],
+            "next_observations": data[:, d : 2 * d],
+            "actions": data[:, 2 * d].astype(np.int64),
+            "rewards": data[:, 2 * d + 1],
+            "dones": data[:, 2 * d + 2],
         }
-        return {name: value.cpu().numpy()[order] for name, value in arrays.items()}
 
     def state_dict(self) -> dict:
         """Everything, for a checkpoint."""
-        return {
-            "observations": self.observations,
-            "next_observations": self.next_observations,
-            "actions": self.actions,
-            "rewards": self.rewards,
-            "dones": self.dones,
-            "pos": self.pos,
-            "full": self.full,
-            "row_sizes": self.row_sizes,
-        }
+        return {"data": self.data, "pos": self.pos, "full": self.full, "row_sizes": self.row_sizes}
 
     def load_state_dict(self, state: dict) -> None:
         """
@@ -165,8 +179,7 @@ class FleetReplayBuffer:
 
         :param state: from :meth:`state_dict`
         """
-        for name in ("observations", "next_observations", "actions", "rewards", "dones"):
-            getattr(self, name).copy_(state[name])
+        self.data.copy_(state["data"])
         self.pos, self.full, self.row_sizes = int(state["pos"]), bool(state["full"]), state["row_sizes"]
 
 

@@ -251,10 +251,10 @@ class Fleet:
         self.q_target: StackedQNetwork | None = None
         if self.algo == "dqn":
             self.q_target = StackedQNetwork(k, self.layer_sizes, self.activation_fn, self.device)
-            self.q_target.flat.requires_grad_(False)
-            with th.no_grad():
-                self.q_target.flat.copy_(self.q_net.flat)
-        self.optimizer = StackedAdam(self.q_net.flat, self.learning_rates, self.adam_betas, self.adam_eps)
+            self.q_target.requires_grad_(False)
+            self.q_target.copy_from(self.q_net)
+        self._parameters = self.q_net.stacked_parameters()
+        self.optimizer = StackedAdam(self._parameters, self.learning_rates, self.adam_betas, self.adam_eps)
         self.streams = MemberStreams(
             self.seeds, self.batch_size, int(self.action_space.n), int(self.action_space.start), self.device
         )
@@ -325,11 +325,11 @@ class Fleet:
         :param batch: one minibatch per member
         """
         losses, delta, current_q = self.member_losses(batch)
-        self.q_net.flat.grad = None
+        for param in self._parameters:
+            param.grad = None
         # the members' parameters are disjoint: the gradient of the sum is each member's own gradient
         losses.sum().backward()
-        assert self.q_net.flat.grad is not None
-        clip_member_grad_norms(self.q_net.flat.grad, self.max_grad_norm)
+        clip_member_grad_norms([param.grad for param in self._parameters], self.max_grad_norm)  # type: ignore[misc]
         self.optimizer.step()
         self.n_updates += 1
         with th.no_grad():
@@ -353,11 +353,7 @@ class Fleet:
     def _sync_target(self) -> None:
         """DQN's target update (polyak with tau; tau = 1 copies), as SB3's ``polyak_update``."""
         assert self.q_target is not None and self.tau is not None
-        with th.no_grad():
-            if self.tau == 1.0:
-                self.q_target.flat.copy_(self.q_net.flat)
-            else:
-                self.q_target.flat.mul_(1 - self.tau).add_(self.q_net.flat, alpha=self.tau)
+        self.q_target.copy_from(self.q_net, self.tau)
 
     def _train_scalars(self) -> dict[str, np.ndarray]:
         """The training statistics since the last dump (and reset them), as DBRM's ``record_train_stats``."""
@@ -588,13 +584,10 @@ class Fleet:
         longest = max(len(dataset) for dataset in loaded)
         buffer = FleetReplayBuffer(len(loaded), longest, self.layer_sizes[0], self.device, self.handle_timeout_termination)
         for row, dataset in enumerate(loaded):
-            n = len(dataset)
             done = dataset.terminated if self.handle_timeout_termination else dataset.terminated | dataset.truncated
-            buffer.observations[row, :n] = th.as_tensor(dataset.observations.reshape(n, -1), dtype=th.float32)
-            buffer.next_observations[row, :n] = th.as_tensor(dataset.next_observations.reshape(n, -1), dtype=th.float32)
-            buffer.actions[row, :n] = th.as_tensor(dataset.actions.reshape(n).astype(np.int64))
-            buffer.rewards[row, :n] = th.as_tensor(dataset.rewards, dtype=th.float32)
-            buffer.dones[row, :n] = th.as_tensor(done, dtype=th.float32)
+            buffer.fill_row(
+                row, dataset.observations, dataset.next_observations, dataset.actions.reshape(-1), dataset.rewards, done
+            )
         buffer.row_sizes = th.tensor([len(dataset) for dataset in loaded], device=self.device)
         buffer.full = True
         self.buffer = buffer
@@ -672,8 +665,8 @@ class Fleet:
             "n_updates": self.n_updates,
             "n_calls": self._n_calls,
             "exploration_rate": self.exploration_rate,
-            "q_net": self.q_net.flat.detach(),
-            "q_target": None if self.q_target is None else self.q_target.flat,
+            "q_net": self.q_net.state_dict(),
+            "q_target": None if self.q_target is None else self.q_target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "streams": self.streams.state_dict(),
             "buffer": self.buffer.state_dict() if self.mode == "online" else None,
@@ -723,10 +716,9 @@ class Fleet:
             raise ValueError("resume with the same evaluation as the checkpointed run (or none if it had none)")
         self.num_timesteps, self.n_updates = int(state["num_timesteps"]), int(state["n_updates"])
         self._n_calls, self.exploration_rate = int(state["n_calls"]), float(state["exploration_rate"])
-        with th.no_grad():
-            self.q_net.flat.copy_(state["q_net"])
-            if self.q_target is not None:
-                self.q_target.flat.copy_(state["q_target"])
+        self.q_net.load_state_dict(state["q_net"])
+        if self.q_target is not None:
+            self.q_target.load_state_dict(state["q_target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.streams.load_state_dict(state["streams"])
         if mode == "online":
@@ -768,11 +760,12 @@ class Fleet:
         optimizer = model.policy.optimizer
         if self.optimizer.step_count > 0:
             fused = bool(optimizer.defaults.get("fused"))
-            for param, param_state in zip(model.q_net.parameters(), self.optimizer.member_state(k, self.q_net), strict=True):
+            for param, param_state in zip(model.q_net.parameters(), self.optimizer.member_state(k), strict=True):
                 step_device = param.device if fused else th.device("cpu")
-                param_state["step"] = param_state["step"].to(dtype=th.float32, device=step_device)
                 optimizer.state[param] = {
-                    name: value.to(param.device) if name != "step" else value for name, value in param_state.items()
+                    "step": param_state["step"].to(dtype=th.float32, device=step_device),
+                    "exp_avg": param_state["exp_avg"].to(param.device),
+                    "exp_avg_sq": param_state["exp_avg_sq"].to(param.device),
                 }
         if self.buffer is not None and self.mode == "online":
             arrays = self.buffer.member_arrays(k)
@@ -825,7 +818,7 @@ class Fleet:
         size = self.buffer.size()
         total = th.zeros(self.n_members, dtype=th.float64, device=self.device)
         for start in range(0, size, chunk):
-            q = self.q_values(self.buffer.observations[:, start : start + chunk])
+            q = self.q_values(self.buffer.data[:, start : start + chunk, : self.buffer.obs_dim])
             top2 = q.topk(2, dim=2).values
             total += (top2[..., 0] - top2[..., 1]).sum(dim=1).double()
         return (total / max(size, 1)).cpu().numpy()

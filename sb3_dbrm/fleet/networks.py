@@ -1,10 +1,10 @@
 """
-K MLP Q-networks as one set of stacked tensors, and K independent Adams over them.
+K MLP Q-networks as stacked tensors, and K independent Adams over them.
 
-Idiom: fastpbrl's vectorized linear layer. Member k's layer l is ``W[l][k]`` of shape (in, out), a view
-into one leaf tensor of shape (K, P) (P parameters per member), so that a forward pass is one batched
-matrix product per layer, the gradient of every member lands in one (K, P) tensor, and Adam, the
-per-member gradient norms and the clipping are a handful of operations on it, whatever the depth.
+Idiom: fastpbrl's vectorized linear layer. Layer l of every member is one tensor of shape (K, in, out)
+(biases (K, 1, out)), so a forward pass is one batched matrix product per layer. Adam is elementwise, so
+one Adam over the stacked tensors is exactly K independent Adams; only gradient clipping mixes a
+member's entries, and it is computed per member.
 """
 
 from collections.abc import Sequence
@@ -31,25 +31,21 @@ class StackedQNetwork(nn.Module):
         self.n_members = n_members
         self.layer_sizes = list(layer_sizes)
         self.shapes = list(zip(self.layer_sizes[:-1], self.layer_sizes[1:], strict=True))
-        # per member: W1 (in, out), b1 (out,), W2, b2, ...
-        self.sizes = [size for n_in, n_out in self.shapes for size in (n_in * n_out, n_out)]
-        self.flat = nn.Parameter(th.zeros(n_members, sum(self.sizes), device=device))
+        self.weights = nn.ParameterList(
+            [nn.Parameter(th.zeros(n_members, n_in, n_out, device=device)) for n_in, n_out in self.shapes]
+        )
+        self.biases = nn.ParameterList(
+            [nn.Parameter(th.zeros(n_members, 1, n_out, device=device)) for _, n_out in self.shapes]
+        )
         self.activation = activation_fn()
 
-    def layers(self, flat: th.Tensor | None = None) -> list[tuple[th.Tensor, th.Tensor]]:
-        """
-        The (weight, bias) views of each layer: weights (K, in, out), biases (K, 1, out).
+    def stacked_parameters(self) -> list[th.Tensor]:
+        """The parameters in SB3's ``q_net.parameters()`` order: weight then bias of each layer, each (K, ...)."""
+        return [tensor for pair in zip(self.weights, self.biases, strict=True) for tensor in pair]
 
-        :param flat: the (K, P) parameters to view (default: this network's)
-        :return: one pair per layer
-        """
-        flat = self.flat if flat is None else flat
-        chunks = flat.split(self.sizes, dim=1)
-        k = flat.shape[0]
-        return [
-            (chunks[2 * i].view(k, n_in, n_out), chunks[2 * i + 1].view(k, 1, n_out))
-            for i, (n_in, n_out) in enumerate(self.shapes)
-        ]
+    def flat(self) -> th.Tensor:
+        """A (K, P) copy of every member's parameters, in SB3's order (weights transposed to SB3's (out, in))."""
+        return th.cat([tensor.detach().transpose(1, 2).reshape(self.n_members, -1) for tensor in self.stacked_parameters()], 1)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """
@@ -59,10 +55,10 @@ class StackedQNetwork(nn.Module):
         :return: shape (K, batch, n_actions)
         """
         x = observations
-        layers = self.layers()
-        for i, (weight, bias) in enumerate(layers):
+        last = len(self.shapes) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = th.baddbmm(bias, x, weight)
-            if i < len(layers) - 1:
+            if i < last:
                 x = self.activation(x)
         return x
 
@@ -77,7 +73,7 @@ class StackedQNetwork(nn.Module):
         if [(linear.in_features, linear.out_features) for linear in linears] != self.shapes:
             raise ValueError(f"the network's layers {linears} do not match the fleet's {self.shapes}")
         with th.no_grad():
-            for (weight, bias), linear in zip(self.layers(), linears, strict=True):
+            for weight, bias, linear in zip(self.weights, self.biases, linears, strict=True):
                 weight[k].copy_(linear.weight.T)
                 bias[k, 0].copy_(linear.bias)
 
@@ -90,58 +86,95 @@ class StackedQNetwork(nn.Module):
         """
         linears = [module for module in q_net.q_net if isinstance(module, nn.Linear)]
         with th.no_grad():
-            for (weight, bias), linear in zip(self.layers(), linears, strict=True):
+            for weight, bias, linear in zip(self.weights, self.biases, linears, strict=True):
                 linear.weight.copy_(weight[k].T)
                 linear.bias.copy_(bias[k, 0])
+
+    @th.no_grad()
+    def copy_from(self, other: "StackedQNetwork", tau: float = 1.0) -> None:
+        """
+        Polyak update towards ``other`` as SB3's ``polyak_update`` (tau = 1 copies).
+
+        :param other: the source network
+        :param tau: the step size
+        """
+        for target, source in zip(self.stacked_parameters(), other.stacked_parameters(), strict=True):
+            if tau == 1.0:
+                target.copy_(source)
+            else:
+                target.mul_(1 - tau).add_(source, alpha=tau)
 
 
 class StackedAdam:
     """
-    K independent Adams (PyTorch's update rule, no weight decay, no AMSGrad) over (K, P) parameters.
+    K independent Adams (PyTorch's update rule, no weight decay, no AMSGrad) over stacked (K, ...) parameters.
 
-    Adam is elementwise, so one update of the stacked tensor is exactly K separate updates; each member has
-    its own learning rate (shape (K, 1)). All members take their steps together, so the step count (and with
-    it the bias corrections) is shared.
+    With one learning rate for all members this is ``torch.optim.Adam`` itself over the stacked tensors
+    (fused, the implementation DBRM's policy uses): Adam is elementwise, so it is exactly K separate Adams.
+    With a learning rate per member, the same update is written out with the rates broadcast over the
+    members. All members step together, so the step count (and the bias corrections) is shared.
 
-    :param params: the (K, P) leaf tensor
+    :param params: the stacked parameters
     :param learning_rates: one learning rate per member
     :param betas: Adam's β1, β2
     :param eps: Adam's ε
     """
 
     def __init__(
-        self, params: th.Tensor, learning_rates: Sequence[float], betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8
+        self,
+        params: list[th.Tensor],
+        learning_rates: Sequence[float],
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
     ) -> None:
-        self.params = params
+        self.params = list(params)
         self.betas = betas
         self.eps = eps
-        self.lr = th.tensor(list(learning_rates), dtype=params.dtype, device=params.device).reshape(-1, 1)
-        # one shared learning rate: torch's own expression, operation for operation
-        self.shared_lr = float(learning_rates[0]) if len(set(learning_rates)) == 1 else None
-        self.exp_avg = th.zeros_like(params)
-        self.exp_avg_sq = th.zeros_like(params)
+        self.torch_adam: th.optim.Adam | None = None
+        if len(set(learning_rates)) == 1:
+            self.torch_adam = th.optim.Adam(self.params, lr=float(learning_rates[0]), betas=betas, eps=eps, fused=True)
+        device = self.params[0].device
+        self.lr = th.tensor(list(learning_rates), device=device)
+        self.exp_avgs = [th.zeros_like(param) for param in self.params]
+        self.exp_avg_sqs = [th.zeros_like(param) for param in self.params]
         self.step_count = 0
 
     @th.no_grad()
     def step(self) -> None:
-        """One Adam step of every member, from ``params.grad``."""
-        grad = self.params.grad
-        assert grad is not None
-        beta1, beta2 = self.betas
+        """One Adam step of every member, from the parameters' gradients."""
         self.step_count += 1
-        self.exp_avg.lerp_(grad, 1 - beta1)
-        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        if self.torch_adam is not None:
+            self.torch_adam.step()
+            return
+        beta1, beta2 = self.betas
         bias_correction1 = 1 - beta1**self.step_count
         bias_correction2_sqrt = (1 - beta2**self.step_count) ** 0.5
-        denom = (self.exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
-        if self.shared_lr is not None:
-            self.params.addcdiv_(self.exp_avg, denom, value=-self.shared_lr / bias_correction1)
-        else:
-            self.params.addcdiv_(self.exp_avg * (self.lr / -bias_correction1), denom)
+        for param, exp_avg, exp_avg_sq in zip(self.params, self.exp_avgs, self.exp_avg_sqs, strict=True):
+            grad = param.grad
+            assert grad is not None
+            exp_avg.lerp_(grad, 1 - beta1)
+            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+            denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
+            step_size = (self.lr / -bias_correction1).view(-1, *([1] * (param.dim() - 1)))
+            param.addcdiv_(exp_avg * step_size, denom)
+
+    def moments(self, i: int) -> tuple[th.Tensor, th.Tensor]:
+        """The first and second moments of parameter ``i`` (zeros before the first step)."""
+        if self.torch_adam is not None:
+            state = self.torch_adam.state.get(self.params[i])
+            if not state:
+                return self.exp_avgs[i], self.exp_avg_sqs[i]
+            return state["exp_avg"], state["exp_avg_sq"]
+        return self.exp_avgs[i], self.exp_avg_sqs[i]
 
     def state_dict(self) -> dict:
         """The optimizer's state (moments and step count)."""
-        return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "step": self.step_count}
+        return {
+            "torch_adam": None if self.torch_adam is None else self.torch_adam.state_dict(),
+            "exp_avgs": self.exp_avgs,
+            "exp_avg_sqs": self.exp_avg_sqs,
+            "step": self.step_count,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         """
@@ -149,38 +182,48 @@ class StackedAdam:
 
         :param state: the state
         """
-        self.exp_avg.copy_(state["exp_avg"])
-        self.exp_avg_sq.copy_(state["exp_avg_sq"])
+        if self.torch_adam is not None:
+            self.torch_adam.load_state_dict(state["torch_adam"])
+        for tensor, saved in zip(self.exp_avgs + self.exp_avg_sqs, state["exp_avgs"] + state["exp_avg_sqs"], strict=True):
+            tensor.copy_(saved)
         self.step_count = int(state["step"])
 
-    def member_state(self, k: int, flat_to_params: "StackedQNetwork") -> list[dict[str, th.Tensor]]:
+    def member_state(self, k: int) -> list[dict[str, th.Tensor]]:
         """
-        Member k's Adam state per SB3 parameter (in ``q_net.parameters()`` order), for a torch Adam.
+        Member k's Adam state per SB3 parameter (``q_net.parameters()`` order, SB3's shapes), for a torch Adam.
 
         :param k: the member
-        :param flat_to_params: the network whose layout the moments share
         :return: one ``{"step", "exp_avg", "exp_avg_sq"}`` per parameter
         """
         states = []
-        for (avg_w, avg_b), (sq_w, sq_b) in zip(
-            flat_to_params.layers(self.exp_avg), flat_to_params.layers(self.exp_avg_sq), strict=True
-        ):
-            step = th.tensor(float(self.step_count))
-            states.append({"step": step.clone(), "exp_avg": avg_w[k].T.clone(), "exp_avg_sq": sq_w[k].T.clone()})
-            states.append({"step": step.clone(), "exp_avg": avg_b[k, 0].clone(), "exp_avg_sq": sq_b[k, 0].clone()})
+        for i, param in enumerate(self.params):
+            exp_avg, exp_avg_sq = self.moments(i)
+            # weights are stored (in, out), SB3's are (out, in); biases (1, out), SB3's (out,)
+            to_sb3 = (lambda t: t[k].T) if i % 2 == 0 else (lambda t: t[k, 0])
+            assert param.dim() == 3
+            states.append(
+                {
+                    "step": th.tensor(float(self.step_count)),
+                    "exp_avg": to_sb3(exp_avg).clone(),
+                    "exp_avg_sq": to_sb3(exp_avg_sq).clone(),
+                }
+            )
         return states
 
 
-def clip_member_grad_norms(grad: th.Tensor, max_norm: float) -> th.Tensor:
+def clip_member_grad_norms(grads: list[th.Tensor], max_norm: float) -> th.Tensor:
     """
-    Scale each member's gradient (a row of ``grad``) as ``clip_grad_norm_`` does with that member's own norm.
+    Scale each member's gradients as ``clip_grad_norm_`` does, with that member's own norm.
 
-    ``coef = min(1, max_norm / (‖g_k‖ + 1e-6))``, ‖g_k‖ the 2-norm of all of member k's gradients.
+    ``coef = min(1, max_norm / (‖g_k‖ + 1e-6))``, ‖g_k‖ the 2-norm of the per-tensor norms of member k's gradients.
 
-    :param grad: (K, P) gradients, modified in place
+    :param grads: stacked (K, ...) gradients, modified in place
     :param max_norm: the maximum norm
     :return: the norms before clipping, shape (K,)
     """
-    norms = th.linalg.vector_norm(grad, dim=1)
-    grad.mul_((max_norm / (norms + 1e-6)).clamp_(max=1.0).unsqueeze(1))
+    per_tensor = th.stack([th.linalg.vector_norm(grad, dim=tuple(range(1, grad.dim()))) for grad in grads])
+    norms = th.linalg.vector_norm(per_tensor, dim=0)
+    coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
+    for grad in grads:
+        grad.mul_(coef.view(-1, *([1] * (grad.dim() - 1))))
     return norms
