@@ -1,11 +1,11 @@
 """
 How stochastic is an env, as DBRM sees it? (thesis Sections 3.2 and 6)
 
-DBRM minimizes L(f; f) = ||f - Tf||² + γ E[Var_{s'~P(s,a)} max_a' f(s', a')] (thesis Eq. 3.3), and is
-sound when ε_dtmn = γ E_(s,a)[Var_{s'~P(s,a)} V(s')] is small (Proposition 3.1). :func:`check`
-estimates it by double sampling, which the thesis notes deterministic envs give for free: it
-clones the env at states visited by a policy, steps every clone with the same action and compares
-the next states.
+DBRM minimizes L(f; f) = ||f - Tf||² + γ² E[Var_{s'~P(s,a)} max_a' f(s', a')] (thesis Eq. 3.3, whose
+second term the thesis writes with γ; expanding the square gives γ²), and is sound when
+ε_dtmn = γ E_(s,a)[Var_{s'~P(s,a)} V(s')] is small (Proposition 3.1). :func:`check` estimates both
+by double sampling, which the thesis notes deterministic envs give for free: it clones the env at
+states visited by a policy, steps every clone with the same action and compares the next states.
 
 ``python -m sb3_dbrm check-determinism ENV_ID [--env-kwargs noise_level:0.2] [--model PATH]``
 """
@@ -41,6 +41,10 @@ class DeterminismReport:
         (sum over its components of the unbiased variance across clones)
     :param epsilon_dtmn: γ times the mean over pairs of the unbiased variance of V(s') = max_a Q(s', a)
         (0 at terminal s'), the estimate of ε_dtmn for the model's V; ``None`` without a model
+    :param bias_term: the mean over pairs of the unbiased variance of the target r + γ (1 - done) max_a' f(s', a')
+        of the model's f: what DBRM's objective E[δ²] adds to the squared Bellman error at f (the double-sampling
+        bias, γ² E[Var max_a' f(s', a')] where reward and termination are deterministic given (s, a));
+        ``None`` without a model
     :param gamma: the model's discount factor, ``None`` without a model
     :param expected_fraction_stochastic: for an env with one
         :class:`~sb3_dbrm.wrappers.RandomActionWrapper` over a ``Discrete`` action space, what
@@ -54,6 +58,7 @@ class DeterminismReport:
     fraction_stochastic: float
     mean_next_state_variance: float
     epsilon_dtmn: float | None = None
+    bias_term: float | None = None
     gamma: float | None = None
     expected_fraction_stochastic: float | None = None
 
@@ -70,6 +75,7 @@ class DeterminismReport:
             rows.append(("epsilon_dtmn", "n/a (no model given)"))
         else:
             rows.append(("epsilon_dtmn", f"{self.epsilon_dtmn:.6g} (gamma = {self.gamma})"))
+            rows.append(("bias_term", f"{self.bias_term:.6g} (Var of r + gamma max_a' f(s', a'))"))
         return "\n".join(f"{name:<26}{value}" for name, value in rows)
 
 
@@ -183,6 +189,7 @@ def check(
 
     next_obs: list[list[Any]] = []  # per (s, a): the clones' s'
     terminated: list[list[bool]] = []
+    rewards: list[list[float]] = []
     obs, _ = env.reset(seed=seed)
     for _ in range(n_states):
         actions = range(env.action_space.n) if isinstance(env.action_space, spaces.Discrete) else [policy(obs)]
@@ -190,6 +197,7 @@ def check(
             outcomes = [clone_env(env, rng).step(action) for _ in range(n_repeats)]
             next_obs.append([outcome[0] for outcome in outcomes])
             terminated.append([bool(outcome[2]) for outcome in outcomes])
+            rewards.append([float(outcome[1]) for outcome in outcomes])
         obs, _, done, truncated, _ = env.step(policy(obs))
         if done or truncated:
             obs, _ = env.reset()
@@ -209,6 +217,10 @@ def check(
         report.gamma = float(model.gamma)
         # ε_dtmn = γ E_(s,a)[Var_{s'~P(s,a)} V(s')] (Proposition 3.1)
         report.epsilon_dtmn = report.gamma * float(values.var(axis=1, ddof=1).mean())
+        # E[δ²] - (f - Tf)² = E_(s,a)[Var(r + γ (1 - done) max_a' f(s', a'))]: DBRM's bias at f (Eq. 3.3)
+        targets = np.array(rewards, dtype=np.float64) + report.gamma * values
+        targets -= targets[:, :1]  # the variance is unchanged, and exactly 0 where the clones agree
+        report.bias_term = float(targets.var(axis=1, ddof=1).mean())
     noise = [layer for layer in _layers(env) if isinstance(layer, RandomActionWrapper)]
     if len(noise) == 1 and isinstance(env.action_space, spaces.Discrete):
         n_actions = int(env.action_space.n)
@@ -256,7 +268,12 @@ def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.Env:
     return env if noise_level is None else RandomActionWrapper(env, noise_level=noise_level)
 
 
-ALGOS = {"dbrm": "sb3_dbrm:DBRM", "pnorm_dbrm": "sb3_dbrm:PNormDBRM", "dqn": "stable_baselines3:DQN"}
+ALGOS = {
+    "dbrm": "sb3_dbrm:DBRM",
+    "dsbrm": "sb3_dbrm:DSBRM",
+    "pnorm_dbrm": "sb3_dbrm:PNormDBRM",
+    "dqn": "stable_baselines3:DQN",
+}
 
 
 def main(argv: list[str]) -> int:
@@ -278,7 +295,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--n-states", type=int_at_least(1), default=100, help="visited states to clone (default: 100)")
     parser.add_argument("--n-repeats", type=int_at_least(2), default=10, help="clones per (state, action) (default: 10)")
     parser.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the env, the random policy and the clones")
-    parser.add_argument("--model", help="saved DQN-family model (.zip) whose V(s') gives epsilon_dtmn")
+    parser.add_argument("--model", help="saved DQN-family model (.zip) whose V(s') gives epsilon_dtmn and bias_term")
     parser.add_argument("--algo", choices=sorted(ALGOS), default="dbrm", help="class of --model (default: dbrm)")
     args = parser.parse_args(argv)
 

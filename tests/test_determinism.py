@@ -107,15 +107,18 @@ def test_epsilon_dtmn_of_a_known_value_function():
     report = check(env, n_states=100, n_repeats=N_REPEATS, model=model)
     assert report.gamma == model.gamma == 0.99
     assert report.epsilon_dtmn == pytest.approx(0.99 * 9 / 4, rel=0.1)
+    # DBRM's bias at this f: Var(r + γ V(s')) = γ² 9 / 4 (the reward is 0), from the same clones
+    assert report.bias_term == pytest.approx(0.99 * report.epsilon_dtmn, rel=1e-9)
     assert report.fraction_stochastic == pytest.approx(1 - 2 * 0.5**N_REPEATS, abs=0.01)
     assert report.mean_next_state_variance == pytest.approx(1 / 4, rel=0.1)
 
 
 def test_epsilon_dtmn_is_zero_on_a_deterministic_env_and_positive_with_noise():
     model = DQN("MlpPolicy", "CartPole-v1", buffer_size=1, device="cpu")
-    assert check(gym.make("CartPole-v1"), n_states=20, model=model).epsilon_dtmn == 0.0
+    deterministic = check(gym.make("CartPole-v1"), n_states=20, model=model)
+    assert deterministic.epsilon_dtmn == deterministic.bias_term == 0.0
     noisy = check(gym.make("sb3_dbrm/NoisyCartPole-v1", noise_level=0.2), n_states=20, model=model)
-    assert noisy.epsilon_dtmn > 0
+    assert noisy.epsilon_dtmn > 0 and noisy.bias_term > 0
 
 
 def test_an_env_that_cannot_be_cloned_is_named():
@@ -163,7 +166,8 @@ def test_cli_with_a_saved_model(tmp_path, capsys):
     DQN("MlpPolicy", "CartPole-v1", buffer_size=1, device="cpu").save(tmp_path / "dqn")
     args = ["CartPole-v1", "--n-states", "10", "--model", str(tmp_path / "dqn.zip"), "--algo", "dqn"]
     assert main(args) == 0
-    assert "epsilon_dtmn              0 (gamma = 0.99)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "epsilon_dtmn              0 (gamma = 0.99)" in out and "bias_term                 0 (" in out
 
 
 def test_cli_rejects_unknown_envs(capsys):
