@@ -110,8 +110,11 @@ def test_her_replay_buffer(model_class):
 def test_train_freq_in_episodes_and_all_gradient_steps(model_class):
     model = model_class("MlpPolicy", "CartPole-v1", train_freq=(1, "episode"), gradient_steps=-1, **SHORT)
     model.learn(300)
-    # One gradient step per environment step collected after learning starts
-    assert 0 < model._n_updates <= 300 - 50 + 500
+    # After each episode, one gradient step per step of that episode, once more than learning_starts (50) steps are in
+    lengths = [int(info["l"]) for info in model.ep_info_buffer]
+    ends = np.cumsum(lengths)
+    assert ends[-1] == model.num_timesteps >= 300
+    assert model._n_updates == sum(length for length, end in zip(lengths, ends, strict=True) if end > 50) > 0
 
 
 @pytest.mark.parametrize("model_class", ALGOS)

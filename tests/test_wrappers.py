@@ -10,7 +10,6 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
-import sb3_dbrm
 from sb3_dbrm.envs import register_envs
 from sb3_dbrm.envs.noisy import DEFAULT_NOISE_LEVEL, NOISY_ENVS
 from sb3_dbrm.wrappers import RandomActionWrapper
@@ -170,12 +169,14 @@ def test_noisy_ids_pass_the_checkers_and_keep_the_classic_time_limits(env_id):
 
 
 def test_registration_is_idempotent():
+    ours = {env_id: spec for env_id, spec in gym.registry.items() if env_id.startswith("sb3_dbrm/")}
+    assert set(NOISY_ENVS) <= set(ours)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        warnings.simplefilter("error")  # gymnasium warns when an id is registered again
         register_envs()
         register_envs()
-    assert all(env_id in gym.registry for env_id in NOISY_ENVS)
-    assert sb3_dbrm.__name__ == "sb3_dbrm"
+    # the same specs, none added nor replaced
+    assert {env_id: spec for env_id, spec in gym.registry.items() if env_id.startswith("sb3_dbrm/")} == ours
 
 
 def test_make_vec_env_with_wrapper_class_and_with_noisy_id():

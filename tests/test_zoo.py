@@ -1,7 +1,7 @@
 """The zoo command: rl-zoo3's scripts with dbrm and pnorm_dbrm, run as a user would, for a few hundred steps."""
 
 import argparse
-import importlib.util
+import importlib.metadata
 import re
 import shlex
 import subprocess
@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import optuna
 import pytest
 import yaml
@@ -119,14 +120,20 @@ def test_train(algo, env_id, extra, tmp_path):
 
 def test_enjoy(trained):
     result = ok(zoo("enjoy --algo dbrm --env CartPole-v1 -f logs -n 600 --no-render", trained))
-    assert "CartPole-v1.zip" in result.stdout
-    assert re.search(r"Mean reward: -?[\d.]+", result.stdout)
+    # the agent trained above, played for 600 steps: its episodes, and rl-zoo3's summary of them
+    assert f"Loading {Path('logs') / 'dbrm' / 'CartPole-v1_1' / 'CartPole-v1.zip'}" in result.stdout
+    rewards = [float(value) for value in re.findall(r"^Episode Reward: ([\d.]+)$", result.stdout, re.MULTILINE)]
+    lengths = [int(value) for value in re.findall(r"^Episode Length (\d+)$", result.stdout, re.MULTILINE)]
+    assert rewards and rewards == [float(length) for length in lengths] and sum(lengths) <= 600
+    summary = re.search(r"^(\d+) Episodes\nMean reward: ([\d.]+) \+/- ", result.stdout, re.MULTILINE)
+    assert summary and int(summary[1]) == len(rewards) and float(summary[2]) == pytest.approx(np.mean(rewards), abs=0.01)
 
 
 def test_plot_train_saves_a_file(trained):
     pytest.importorskip("seaborn")  # rl-zoo3's plots need it (its "plots" extra)
-    ok(zoo("plot_train -a dbrm -e CartPole-v1 -f logs -w 1 --savefig figures/train.png", trained))
-    assert (trained / "figures" / "train.png").stat().st_size > 0
+    result = ok(zoo("plot_train -a dbrm -e CartPole-v1 -f logs -w 1 --savefig figures/train.png", trained))
+    assert f"Saved {Path('figures') / 'train.png'}" in result.stdout
+    _assert_png(trained / "figures" / "train.png")
 
 
 def test_all_plots_and_record_video(trained, monkeypatch):
@@ -135,9 +142,20 @@ def test_all_plots_and_record_video(trained, monkeypatch):
     pytest.importorskip("moviepy")
     monkeypatch.chdir(trained)
     assert main(shlex.split("all_plots -a dbrm -e CartPole-v1 -f logs --no-display --savefig figures/eval.png")) == 0
-    assert (trained / "figures" / "eval.png").stat().st_size > 0
+    _assert_png(trained / "figures" / "eval.png")
     assert main(shlex.split("record_video --algo dbrm --env CartPole-v1 -f logs -n 20 -o videos")) == 0
-    assert list((trained / "videos").glob("*.mp4"))
+    # the final model, its first 20 steps
+    (video,) = (trained / "videos").glob("*.mp4")
+    assert video.name == "final-model-dbrm-CartPole-v1-step-0-to-step-20.mp4"
+    assert video.read_bytes()[4:8] == b"ftyp" and video.stat().st_size > 2_000
+
+
+def _assert_png(path: Path) -> None:
+    """A PNG image of a real figure (a blank 640x480 canvas is about 2 kB)."""
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    assert int.from_bytes(data[16:20], "big") >= 320 and int.from_bytes(data[20:24], "big") >= 240
+    assert len(data) > 10_000
 
 
 OPTIMIZE = "-optimize --n-evaluations 1 --eval-episodes 2 --no-optim-plots"
@@ -351,7 +369,20 @@ def test_usage(capsys):
     assert "unknown command 'trian' (did you mean 'train'?)" in capsys.readouterr().err
 
 
-def test_console_script_target_is_importable():
-    # pyproject: sb3-dbrm-zoo = "sb3_dbrm.zoo.cli:main"
-    assert importlib.util.find_spec("sb3_dbrm.zoo.cli") is not None
-    assert callable(main)
+def test_console_scripts_are_installed_and_run(tmp_path):
+    scripts = {
+        ep.name: ep for ep in importlib.metadata.entry_points(group="console_scripts") if ep.name.startswith("sb3-dbrm")
+    }
+    assert {name: ep.value for name, ep in scripts.items()} == {
+        "sb3-dbrm": "sb3_dbrm.__main__:main",
+        "sb3-dbrm-zoo": "sb3_dbrm.zoo.cli:main",
+    }
+    assert scripts["sb3-dbrm-zoo"].load() is main
+    # the installed script, from a folder outside the repository
+    result = subprocess.run(
+        [Path(sys.executable).parent / "sb3-dbrm-zoo", "hyperparams-path", "dbrm"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0 and result.stdout.strip() == str(hyperparams_path("dbrm"))
