@@ -12,21 +12,29 @@ stays ended until the caller resets it.
   (tested in tests/test_fleet_envs.py): member k started from ``seeds[k]`` gives the observations,
   rewards, terminations and truncations of ``gym.make(env_id)`` reset once with ``seed=seeds[k]``
   and then without a seed, and its action noise is the exact random stream of
-  :class:`~sb3_dbrm.wrappers.RandomActionWrapper` seeded by that reset.
+  :class:`~sb3_dbrm.wrappers.RandomActionWrapper` seeded by that reset. The resets of all three
+  and the steps of CartPole and MountainCar are bit-identical (where numpy's cos is libm's, as on
+  the development machine); Acrobot squares with ``x * x`` where gymnasium's numpy scalars call
+  libm's ``pow``, which rounds about 0.1% of squares one ulp away, so its observations agree to
+  about 1e-10 over a 500-step episode (under random actions, one of 32,000 observations differed).
 - Their ``step`` is vectorized over the members; only resets loop over the members being reset.
+  The batched fleets also offer :meth:`BatchedFleetEnv.sample_next`, an independent second draw
+  of the next step, and the physical :attr:`BatchedFleetEnv.state`.
 
-Cost of one ``step`` (median over 2000 steps, one core of the development machine, noise 0 / 0.1
-on every member; the single ``gym.make`` env costs about 10 µs a step there):
+Cost of one ``step`` in µs, noise 0 / 0.1 on every member (median over 1000 steps under random
+actions, best of three, with :func:`time_step`, on one of two shared and busy cores of the
+development machine, so ±30%); the last column is one step of a single ``gym.make`` env there:
 
-=============  =============  =============  ==============
-env            K = 1          K = 32         K = 128
-=============  =============  =============  ==============
-CartPole-v1    15 / 27 µs     16 / 29 µs     19 / 34 µs
-Acrobot-v1     91 / 104 µs    99 / 113 µs    118 / 135 µs
-MountainCar    13 / 25 µs     14 / 27 µs     16 / 31 µs
-=============  =============  =============  ==============
+==============  ===========  ===========  ===========  ======
+env             K = 1        K = 32       K = 128      single
+==============  ===========  ===========  ===========  ======
+CartPole-v1     29 / 36      31 / 47      34 / 51      8
+Acrobot-v1      126 / 136    139 / 163    169 / 201    33
+MountainCar-v0  25 / 30      25 / 44      26 / 48      12
+==============  ===========  ===========  ===========  ======
 
-Measured with :func:`time_step`; the noise adds about 12-15 µs whatever K.
+The exact noise costs 5-10 µs a step at K = 1 and 15-30 µs at K = 32 and 128 (calling each
+member's generator, as the wrapper does, costs 65 µs at K = 128).
 """
 
 import copy
@@ -55,11 +63,13 @@ class FleetEnv(ABC):
     K member environments stepped as one batch, without autoreset.
 
     Member k is seeded with ``seeds[k]`` on its first reset and executes a uniformly random action
-    instead of the commanded one with probability ``noise_levels[k]``.
+    instead of the commanded one with probability ``noise_levels[k]``. Attributes: ``num_envs`` (K),
+    ``seeds``, ``noise_levels`` (float64, shape (K,)), ``max_episode_steps``, ``observation_space``
+    and ``action_space`` of one member, and ``executed_actions`` (int64, shape (K,)) of the last step.
 
     :param env_id: the env id the fleet was made for
     :param seeds: one seed per member
-    :param noise_levels: one action-noise level per member, shape (K,)
+    :param noise_levels: the action-noise level of each member, or one for all (in [0, 1])
     :param max_episode_steps: time limit of an episode (truncation); ``None`` for none
     :param observation_space: observation space of one member
     :param action_space: action space of one member
@@ -69,16 +79,16 @@ class FleetEnv(ABC):
         self,
         env_id: str,
         seeds: Sequence[int],
-        noise_levels: np.ndarray,
+        noise_levels: Sequence[float] | float,
         max_episode_steps: int | None,
         observation_space: spaces.Space,
         action_space: spaces.Discrete,
     ) -> None:
         self.env_id = env_id
-        self.seeds = tuple(seeds)
+        self.seeds = _check_seeds(seeds)
         self.num_envs = len(self.seeds)
-        self.noise_levels = np.array(noise_levels, dtype=np.float64)
-        self.max_episode_steps = max_episode_steps
+        self.noise_levels = _check_noise_levels(noise_levels, self.num_envs)
+        self.max_episode_steps = _check_max_episode_steps(max_episode_steps)
         self.observation_space = observation_space
         self.action_space = action_space
         self.executed_actions = np.zeros(self.num_envs, dtype=np.int64)
@@ -292,7 +302,7 @@ class BatchedFleetEnv(FleetEnv):
     ``reset`` draws it), :meth:`_transition` and :meth:`_observe` (all members at once).
 
     :param seeds: one seed per member
-    :param noise_levels: one action-noise level per member, shape (K,)
+    :param noise_levels: the action-noise level of each member, or one for all
     :param max_episode_steps: time limit of an episode; ``None`` for the registered one
     :param env_id: the id the fleet was made for (a ``sb3_dbrm/Noisy*`` id or ``base_id``)
     """
@@ -305,7 +315,7 @@ class BatchedFleetEnv(FleetEnv):
     def __init__(
         self,
         seeds: Sequence[int],
-        noise_levels: np.ndarray,
+        noise_levels: Sequence[float] | float = 0.0,
         max_episode_steps: int | None = None,
         env_id: str | None = None,
     ) -> None:
@@ -461,7 +471,7 @@ class CartPoleFleetEnv(BatchedFleetEnv):
     def __init__(
         self,
         seeds: Sequence[int],
-        noise_levels: np.ndarray,
+        noise_levels: Sequence[float] | float = 0.0,
         max_episode_steps: int | None = None,
         env_id: str | None = None,
         sutton_barto_reward: bool = False,
@@ -511,6 +521,9 @@ class AcrobotFleetEnv(BatchedFleetEnv):
     The book dynamics (``book_or_nips="book"``), one rk4 step of ``dt = 0.2`` s, angles wrapped to
     [-π, π], velocities bounded to ±4π and ±9π, no torque noise; reward -1, 0 on reaching the height.
     As in gymnasium, a reset state is drawn in float64, rounded to float32, and observed in float32.
+    Squares are ``x * x`` (numpy's array ``**``), where gymnasium's numpy scalars call libm's ``pow``:
+    about 0.1% of them differ by one ulp, which stays far below float32 resolution over an episode
+    (bit-exact squares would need a Dekker test per rk4 stage, about +50% per step).
     """
 
     base_id = "Acrobot-v1"
@@ -546,17 +559,18 @@ class AcrobotFleetEnv(BatchedFleetEnv):
         g = 9.8
         a = torque
         theta1, theta2, dtheta1, dtheta2 = s.T
-        # gymnasium's _dsdt, operation for operation
-        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * np.cos(theta2)) + I1 + I2
-        d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(theta2)) + I2
+        # gymnasium's _dsdt, operation for operation (each cosine and sine of theta2 computed once)
+        cos2, sin2 = np.cos(theta2), np.sin(theta2)
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos2) + I1 + I2
+        d2 = m2 * (lc2**2 + l1 * lc2 * cos2) + I2
         phi2 = m2 * lc2 * g * np.cos(theta1 + theta2 - math.pi / 2.0)
         phi1 = (
-            -m2 * l1 * lc2 * dtheta2**2 * np.sin(theta2)
-            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * np.sin(theta2)
+            -m2 * l1 * lc2 * dtheta2**2 * sin2
+            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin2
             + (m1 * lc1 + m2 * l1) * g * np.cos(theta1 - math.pi / 2)
             + phi2
         )
-        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * np.sin(theta2) - phi2) / (m2 * lc2**2 + I2 - d2**2 / d1)
+        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * sin2 - phi2) / (m2 * lc2**2 + I2 - d2**2 / d1)
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
         return np.stack([dtheta1, dtheta2, ddtheta1, ddtheta2], axis=1)
 
@@ -615,7 +629,7 @@ class MountainCarFleetEnv(BatchedFleetEnv):
     def __init__(
         self,
         seeds: Sequence[int],
-        noise_levels: np.ndarray,
+        noise_levels: Sequence[float] | float = 0.0,
         max_episode_steps: int | None = None,
         env_id: str | None = None,
         goal_velocity: float = 0,
@@ -662,7 +676,7 @@ class SyncFleetEnv(FleetEnv):
 
     :param env_id: a registered env id with a ``Discrete`` action space
     :param seeds: one seed per member
-    :param noise_levels: one action-noise level per member, shape (K,)
+    :param noise_levels: the action-noise level of each member, or one for all
     :param max_episode_steps: time limit replacing the registered one; ``None`` keeps it
     :param env_kwargs: keyword arguments of ``gym.make``
     """
@@ -671,14 +685,14 @@ class SyncFleetEnv(FleetEnv):
         self,
         env_id: str,
         seeds: Sequence[int],
-        noise_levels: np.ndarray,
+        noise_levels: Sequence[float] | float = 0.0,
         max_episode_steps: int | None = None,
         env_kwargs: dict[str, Any] | None = None,
     ) -> None:
         self._env_kwargs = dict(env_kwargs or {})
-        if max_episode_steps is not None:
+        if _check_max_episode_steps(max_episode_steps) is not None:
             self._env_kwargs["max_episode_steps"] = max_episode_steps
-        noise_levels = np.asarray(noise_levels, dtype=np.float64)
+        noise_levels = _check_noise_levels(noise_levels, len(_check_seeds(seeds)))
         first = self._make_member(env_id, float(noise_levels[0]))
         if not isinstance(first.action_space, spaces.Discrete):
             first.close()
@@ -737,6 +751,7 @@ class SyncFleetEnv(FleetEnv):
         if state.get("type") != type(self).__name__ or len(state["envs"]) != self.num_envs:
             raise ValueError(f"the state was not taken from a {type(self).__name__} of {self.num_envs} members")
         state = copy.deepcopy(state)
+        self.close()
         self.envs = state["envs"]
         self._observations = state["observations"]
         self._seeded = state["seeded"]
