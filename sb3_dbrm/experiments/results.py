@@ -47,7 +47,7 @@ def read_scalars(tb_dir: str | os.PathLike) -> pd.DataFrame:
 def tidy_rows(
     run: RunConfig,
     evaluations: list[tuple[int, MonteCarloEvaluation]],
-    tb_dir: str | os.PathLike,
+    tb_dir: str | os.PathLike | pd.DataFrame,
     terminations: list[int] | None = None,
     diagnostics: dict[str, float] | None = None,
 ) -> list[dict[str, Any]]:
@@ -56,14 +56,15 @@ def tidy_rows(
 
     :param run: the run
     :param evaluations: ``(timestep, evaluation)`` pairs, as ``ThesisEvalCallback.evaluations``
-    :param tb_dir: the run's TensorBoard folder
+    :param tb_dir: the run's TensorBoard folder, or its scalars already read (``step``, ``tag``, ``value``: a fleet
+        keeps them in memory)
     :param terminations: the steps at which training episodes ended by termination (online runs), for the
         ``terminations`` column (their number up to each evaluation)
     :param diagnostics: values measured on the final model (``action_gap``, ``q0``, ``mc0``), put in the
         last row's columns of those names (NaN in the others)
     :return: the rows
     """
-    scalars = read_scalars(tb_dir)
+    scalars = tb_dir if isinstance(tb_dir, pd.DataFrame) else read_scalars(tb_dir)
     rows = []
     previous = -1
     for timestep, result in evaluations:

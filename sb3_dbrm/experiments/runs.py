@@ -23,6 +23,7 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_dbrm import DSBRM
 from sb3_dbrm.callbacks import BellmanResidualCallback, TerminationCounter, ThesisEvalCallback
 from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
@@ -75,13 +76,16 @@ def dataset_folder(root: str | os.PathLike, dataset: DatasetConfig) -> Path:
     return Path(root) / DATASETS_FOLDER / dataset.dataset_id
 
 
-def make_env(env_id: str, noise_level: float = 0.0, max_episode_steps: int | None = None) -> gym.Env:
+def make_env(
+    env_id: str, noise_level: float = 0.0, max_episode_steps: int | None = None, double_sample: bool = False
+) -> gym.Env:
     """
     The environment of a run: ``env_id``, with transition noise when ``noise_level > 0`` (thesis Section 4.2).
 
     :param env_id: registered environment id
     :param noise_level: probability of executing a uniformly random action instead of the agent's
     :param max_episode_steps: replace the environment's time limit (``None``: keep it)
+    :param double_sample: draw a second next state at every step (DSBRM's data), outside the noise
     :return: the environment
     """
     env = gym.make(env_id) if max_episode_steps is None else gym.make(env_id, max_episode_steps=max_episode_steps)
@@ -89,7 +93,30 @@ def make_env(env_id: str, noise_level: float = 0.0, max_episode_steps: int | Non
         from sb3_dbrm.wrappers import RandomActionWrapper
 
         env = RandomActionWrapper(env, noise_level)
+    if double_sample:
+        from sb3_dbrm.wrappers import DoubleSampleWrapper
+
+        env = DoubleSampleWrapper(env)
     return env
+
+
+def model_kwargs(hyperparams: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """
+    A spec's hyperparameters as an SB3 constructor takes them: the policy, and the rest with names resolved.
+
+    :param hyperparams: the spec's keyword arguments (``policy`` among them, activations by name, lists for tuples)
+    :return: ``(policy, kwargs)``
+    """
+    kwargs = dict(hyperparams)
+    policy = kwargs.pop("policy", "MlpPolicy")
+    if "policy_kwargs" in kwargs:
+        policy_kwargs = dict(kwargs["policy_kwargs"])
+        if "activation_fn" in policy_kwargs:
+            policy_kwargs["activation_fn"] = activation_from_name(str(policy_kwargs["activation_fn"]))
+        kwargs["policy_kwargs"] = policy_kwargs
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    return policy, kwargs
 
 
 def build_model(
@@ -106,16 +133,9 @@ def build_model(
     :param tensorboard_log: TensorBoard folder
     :return: the model
     """
-    kwargs = dict(hyperparams)
-    policy = kwargs.pop("policy", "MlpPolicy")
-    if "policy_kwargs" in kwargs:
-        policy_kwargs = dict(kwargs["policy_kwargs"])
-        if "activation_fn" in policy_kwargs:
-            policy_kwargs["activation_fn"] = activation_from_name(str(policy_kwargs["activation_fn"]))
-        kwargs["policy_kwargs"] = policy_kwargs
-    if isinstance(kwargs.get("train_freq"), list):
-        kwargs["train_freq"] = tuple(kwargs["train_freq"])
-    env = make_vec_env(functools.partial(make_env, env_id, noise_level), n_envs=1, seed=seed)
+    policy, kwargs = model_kwargs(hyperparams)
+    double_sample = issubclass(ALGORITHMS[algo], DSBRM)  # inside Monitor, which make_vec_env adds
+    env = make_vec_env(functools.partial(make_env, env_id, noise_level, double_sample=double_sample), n_envs=1, seed=seed)
     return ALGORITHMS[algo](policy, env, seed=seed, tensorboard_log=str(tensorboard_log), verbose=0, **kwargs)
 
 

@@ -20,12 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
+from sb3_dbrm.experiments.fleet_runs import FleetGroup, execute_fleet, fleet_supports, group_runs
 from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
 from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig, SpecError, SweepSpec, load_spec
 from sb3_dbrm.experiments.storage import CONFIG_FILE, atomic_write_bytes, is_done, read_json
 
 EXECUTORS = ("process", "ray")
+ENGINES = ("fleet", "sb3")
+DEFAULT_ENGINE = "sb3"
 
 
 @dataclass(frozen=True)
@@ -70,14 +73,20 @@ def check_existing_runs(spec: SweepSpec, root: str | os.PathLike) -> None:
             )
 
 
-def _lost(task: RunConfig | DatasetConfig, error: Exception) -> Outcome:
+def _lost(task: RunConfig | DatasetConfig | FleetGroup, error: Exception) -> Outcome | list[Outcome]:
     """The outcome of a task whose worker process died."""
+    if isinstance(task, FleetGroup):
+        return [
+            Outcome("run", run.run_id, "failed", error=f"worker lost: {type(error).__name__}: {error}") for run in task.runs
+        ]
     if isinstance(task, RunConfig):
         return Outcome("run", task.run_id, "failed", error=f"worker lost: {type(error).__name__}: {error}")
     return Outcome("dataset", task.dataset_id, "failed", error=f"worker lost: {type(error).__name__}: {error}")
 
 
-Map = Callable[[Callable[[Any, str], Outcome], list[Any], str], Iterator[Outcome]]
+# a task's function gives one outcome (a run, a dataset) or several (a fleet's runs)
+Result = Outcome | list[Outcome]
+Map = Callable[[Callable[[Any, str], Result], list[Any], str], Iterator[Result]]
 
 
 @contextmanager
@@ -93,7 +102,7 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]
             else:
                 ray.init(address=address, log_to_driver=False)
 
-        def ray_map(function: Callable[[Any, str], Outcome], tasks: list[Any], root: str) -> Iterator[Outcome]:
+        def ray_map(function: Callable[[Any, str], Result], tasks: list[Any], root: str) -> Iterator[Result]:
             remote = ray.remote(num_cpus=1)(function)
             pending = {remote.remote(task, root): task for task in tasks}
             while pending:
@@ -115,7 +124,7 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]
         # spawn: workers start clean, without the parent's torch threads; one pool for every phase
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
 
-            def pool_map(function: Callable[[Any, str], Outcome], tasks: list[Any], root: str) -> Iterator[Outcome]:
+            def pool_map(function: Callable[[Any, str], Result], tasks: list[Any], root: str) -> Iterator[Result]:
                 futures = {pool.submit(function, task, root): task for task in tasks}
                 for future in as_completed(futures):
                     try:
@@ -150,6 +159,7 @@ def run_sweep(
     executor: str = "process",
     address: str | None = None,
     progress: bool = True,
+    engine: str = DEFAULT_ENGINE,
 ) -> SweepReport:
     """
     Run the spec's unfinished runs (and the datasets they need), then write the sweep's tidy results.
@@ -160,6 +170,8 @@ def run_sweep(
     :param executor: ``process`` (a local process pool) or ``ray``
     :param address: with Ray, the cluster's address (``auto`` or ``HOST:PORT``); ``None`` starts a local instance
     :param progress: show a progress bar over the tasks and one line per finished task
+    :param engine: ``fleet`` (the runs that can share a fleet train together, one fleet per task) or ``sb3`` (one
+        SB3 model per run and task); runs the fleet does not support train as SB3 models either way
     :return: the report
     """
     from rich.console import Console
@@ -169,6 +181,8 @@ def run_sweep(
         raise ValueError(f"`executor` must be one of {EXECUTORS} (got {executor!r})")
     if workers < 1:
         raise ValueError(f"`workers` must be >= 1 (got {workers})")
+    if engine not in ENGINES:
+        raise ValueError(f"`engine` must be one of {ENGINES} (got {engine!r})")
     check_existing_runs(spec, root)
     root = os.path.abspath(root)  # workers (and Ray nodes) may run elsewhere
     sweep_folder = Path(root) / spec.name
@@ -186,7 +200,7 @@ def run_sweep(
     console.print(
         f"sweep {spec.name}: {len(spec.runs)} runs, {n_skipped} finished before, {len(pending_runs)} to run"
         + (f", {len(pending_datasets)} datasets to collect" if pending_datasets else "")
-        + f" ({executor}, {workers} workers) -> {sweep_folder}"
+        + f" ({engine} engine, {executor}, {workers} workers) -> {sweep_folder}"
     )
     outcomes: list[Outcome] = []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
@@ -198,11 +212,12 @@ def run_sweep(
     ):
         task = bar.add_task(spec.name, total=n_tasks)
 
-        def record(stream: Iterable[Outcome]) -> None:
-            for outcome in stream:
-                outcomes.append(outcome)
-                bar.advance(task)
-                bar.console.print(f"[{len(outcomes)}/{n_tasks}] {_describe(outcome)}")
+        def record(stream: Iterable[Outcome | list[Outcome]]) -> None:
+            for item in stream:
+                for outcome in item if isinstance(item, list) else [item]:
+                    outcomes.append(outcome)
+                    bar.advance(task)
+                    bar.console.print(f"[{len(outcomes)}/{n_tasks}] {_describe(outcome)}")
 
         # Datasets first: the runs that share one then start together instead of waiting on its lock
         record(pool_map(execute_dataset, pending_datasets, root))
@@ -213,7 +228,10 @@ def run_sweep(
             for run in pending_runs
             if run.dataset is not None and run.dataset.dataset_id in failed
         )
-        record(pool_map(execute_run, runnable, root))
+        fleet_runs = [run for run in runnable if engine == "fleet" and fleet_supports(run)]
+        # the fleets first: the largest tasks, so that the single runs fill the workers' gaps after them
+        record(pool_map(execute_fleet, group_runs(fleet_runs), root))
+        record(pool_map(execute_run, [run for run in runnable if run not in fleet_runs], root))
 
     results_path = sweep_folder / RESULTS_FILE
     write_csv(collect_results(sweep_folder, [run.run_id for run in spec.runs]), results_path)
@@ -244,6 +262,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--executor", choices=EXECUTORS, default="process", help="local process pool (default) or Ray")
     parser.add_argument("--address", default=None, help="Ray cluster address, auto or HOST:PORT (default: a local Ray)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar nor per-run lines")
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default=DEFAULT_ENGINE,
+        help=f"fleet: runs that can share a fleet train in lockstep in one process; sb3: one model per run "
+        f"(default: {DEFAULT_ENGINE})",
+    )
     args = parser.parse_args(argv)
     if args.address is not None and args.executor != "ray":
         parser.error("--address is for --executor ray")
@@ -255,7 +280,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     try:
         spec = load_spec(args.spec)
-        report = run_sweep(spec, args.out, args.workers, args.executor, args.address, progress=not args.no_progress)
+        report = run_sweep(
+            spec, args.out, args.workers, args.executor, args.address, progress=not args.no_progress, engine=args.engine
+        )
     except SpecError as error:  # raised before anything is written
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -421,7 +421,7 @@ class Fleet:
         self: SelfFleet,
         total_timesteps: int,
         evaluation: FleetEvaluation | None = None,
-        tensorboard_log: str | os.PathLike | None = None,
+        tensorboard_log: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
         log_interval: int = 1_000,
         checkpoint_dir: str | os.PathLike | None = None,
         checkpoint_interval: int | None = None,
@@ -437,7 +437,8 @@ class Fleet:
 
         :param total_timesteps: environment steps of each member
         :param evaluation: the thesis's evaluation protocol (:class:`FleetEvaluation`), or ``None``
-        :param tensorboard_log: folder of the members' TensorBoard folders (one per member name), or ``None``
+        :param tensorboard_log: folder of the members' TensorBoard folders (one per member name), a list of one
+            folder per member, or ``None``
         :param log_interval: steps between log dumps (each evaluation dumps too)
         :param checkpoint_dir: folder of the checkpoint: a fleet started with a checkpoint there resumes from it
         :param checkpoint_interval: steps between checkpoints (default: 10 a run)
@@ -516,7 +517,7 @@ class Fleet:
         datasets: TransitionDataset | str | os.PathLike | Sequence[TransitionDataset | str | os.PathLike],
         gradient_steps: int,
         evaluation: FleetEvaluation | None = None,
-        tensorboard_log: str | os.PathLike | None = None,
+        tensorboard_log: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
         log_interval: int = 1_000,
         checkpoint_dir: str | os.PathLike | None = None,
         checkpoint_interval: int | None = None,
@@ -621,8 +622,10 @@ class Fleet:
         if checkpoint_dir is not None:
             self.save_checkpoint(checkpoint_dir)
 
-    def _tb_folders(self, tensorboard_log: str | os.PathLike | None) -> list[str | os.PathLike] | None:
-        return None if tensorboard_log is None else [Path(tensorboard_log) / name for name in self.names]
+    def _tb_folders(self, tensorboard_log: Any) -> list[str | os.PathLike] | None:
+        if tensorboard_log is None or isinstance(tensorboard_log, (list, tuple)):
+            return tensorboard_log
+        return [Path(tensorboard_log) / name for name in self.names]
 
     @staticmethod
     def _progress(enabled: bool, total: int) -> Any:
