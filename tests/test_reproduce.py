@@ -1,5 +1,7 @@
 """The reproduction's report logic on synthetic results whose verdicts are known, and its command line."""
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -186,6 +188,79 @@ def test_smoke_profile_end_to_end(tmp_path):
     assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
     # A rerun finds every run finished and only rebuilds the report
     assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+
+
+def _report_section(report: str, title: str) -> str:
+    """The Markdown of one section of REPORT.md."""
+    return report.split(f"## {title}\n", 1)[1].split("\n## ", 1)[0]
+
+
+def _claim_row(report: str, claim: str) -> str:
+    (row,) = [line for line in report.splitlines() if line.startswith(f"| {claim}")]
+    assert re.search(r"\| \*\*(reproduced|not reproduced|inconclusive)\*\* \|", row), row
+    return row
+
+
+@pytest.mark.slow
+def test_noise_section_end_to_end(tmp_path, capsys):
+    # MountainCar at noise 0 and 0.4, DQN and DBRM, 2 seeds, 300 steps: the sweep, the figure, the table, the claim
+    assert main(["noise", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    assert "DBRM degrades with noise faster than Q-learning (MountainCar, noise 0 to 0.4)" in capsys.readouterr().out
+    report = (tmp_path / "REPORT.md").read_text()
+    _claim_row(report, "DBRM degrades with noise faster than Q-learning (MountainCar, noise 0 to 0.4)")
+    section = _report_section(report, "Noise sweep (Fig. 4.2)")
+    assert "![Noise sweep (Fig. 4.2)](fig4_2_noise.png)" in section
+    rows = [line.split(" | ")[:3] for line in section.splitlines() if line.startswith(("| dbrm |", "| dqn |"))]
+    assert rows == [["| dbrm", "0.0", "2"], ["| dbrm", "0.4", "2"], ["| dqn", "0.0", "2"], ["| dqn", "0.4", "2"]]
+    assert (tmp_path / "fig4_2_noise.png").read_bytes()[:4] == b"\x89PNG"
+    results = pd.read_csv(tmp_path / "results.csv")
+    mountaincar = results[results["sweep"] == "mountaincar_noise"]
+    assert set(mountaincar["env"]) == {"MountainCar-v0"} and set(mountaincar["noise_level"]) == {0.0, 0.4}
+    assert set(mountaincar["seed"]) == {0, 1} and results.groupby("run_id").size().eq(3).all()  # 3 evaluations per run
+
+
+@pytest.mark.slow
+def test_pnorm_section_end_to_end(tmp_path, capsys):
+    # p = 2, 6, 10 on an Acrobot exploration buffer per seed (a DQN trained for 300 steps, then acting 60% at random)
+    assert main(["pnorm", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    assert "p = 10 learns Acrobot off-policy where p = 2 fails" in capsys.readouterr().out
+    report = (tmp_path / "REPORT.md").read_text()
+    _claim_row(report, "p = 10 learns Acrobot off-policy where p = 2 fails")
+    section = _report_section(report, "Higher norms (Fig. 4.5, B.1)")
+    assert [line.split(" | ")[:3] for line in section.splitlines() if line.startswith("| Acrobot")] == [
+        ["| Acrobot-v1", "2", "2"],
+        ["| Acrobot-v1", "6", "2"],
+        ["| Acrobot-v1", "10", "2"],
+    ]
+    assert (tmp_path / "fig4_5_pnorm.png").read_bytes()[:4] == b"\x89PNG"
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert set(results["algo"]) == {"pnorm_dbrm"} and sorted(set(results["p"])) == [2, 6, 10]
+    # one dataset per seed, shared by the three p
+    assert len(list((tmp_path / "runs" / "datasets").glob("*/dataset.npz"))) == 2
+
+
+@pytest.mark.slow
+def test_factors_section_end_to_end(tmp_path, capsys):
+    # the on-policy DBRM and DQN against β = 0, β = 0.5 and timeouts terminal on MountainCar, 2 seeds, 300 steps
+    assert main(["factors", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    report = (tmp_path / "REPORT.md").read_text()
+    claims = [
+        "(factor study, not a thesis claim) DBRM (β = 0, semi-gradient) ends above DBRM (β = 1) on MountainCar-v0",
+        "(factor study, not a thesis claim) DBRM (β = 0.5) ends above DBRM (β = 1) on MountainCar-v0",
+        "(factor study, not a thesis claim) DBRM, timeouts terminal ends above DBRM (β = 1) on MountainCar-v0",
+    ]
+    for claim in claims:
+        assert claim in out
+        _claim_row(report, claim)
+    section = _report_section(report, "Factor study: why DBRM fails on Acrobot and MountainCar")
+    rows = [line for line in section.splitlines() if line.startswith("| MountainCar-v0 |")]
+    assert len(rows) == 5  # DQN, β = 1, β = 0, β = 0.5, timeouts terminal
+    # each row: the per-seed count of terminated training episodes and the final diagnostics, all measured
+    assert all(re.search(r"\| \d+, \d+ \| -?[\d.]+ \| -?[\d.]+ \| [\d.]+ \|$", row) for row in rows), rows
+    assert (tmp_path / "factors.png").read_bytes()[:4] == b"\x89PNG"
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert set(results["sweep"]) == {"onpolicy", "factors_residual_weight", "factors_timeouts"}
 
 
 def _factor_runs(values: dict[str, float], sweep: str, extra: dict | None = None) -> pd.DataFrame:

@@ -73,13 +73,19 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "onpolicy": {"hyperparams.dqn.learning_starts": 100, "hyperparams.dbrm.learning_starts": 100},
             "factors": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
             "timeouts": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
+            # with its own noise-0 runs: the test of the noise section needs no on-policy sweep
             "noise": {
-                "grid.noise_level": [0.4],
+                "grid.noise_level": [0.0, 0.4],
                 "hyperparams.dqn.learning_starts": 100,
                 "hyperparams.dbrm.learning_starts": 100,
             },
             "offline": {"dataset.n_steps": 300, "dataset.hyperparams.learning_starts": 100},
-            "pnorm": {"dataset.n_steps": 300, "dataset.train_timesteps": 300, "dataset.hyperparams.learning_starts": 100},
+            "pnorm": {
+                "grid.env": ["Acrobot-v1"],  # the env of the claim
+                "dataset.n_steps": 300,
+                "dataset.train_timesteps": 300,
+                "dataset.hyperparams.learning_starts": 100,
+            },
         }.items()
     },
 }
