@@ -120,7 +120,7 @@ def test_report_lists_every_claim(tmp_path):
     assert "![On-policy (Fig. 4.1)](fig4_1_onpolicy.png)" in text
 
 
-@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "offline", "pnorm", "factors", "timeouts"])
+@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "noise_envs", "offline", "pnorm", "factors", "timeouts"])
 @pytest.mark.parametrize("profile", list(PROFILES))
 def test_every_profile_builds_valid_specs(experiment, profile):
     spec = profile_spec(experiment, profile)

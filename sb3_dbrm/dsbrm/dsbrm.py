@@ -145,7 +145,7 @@ class DSBRM(DBRM):
             residual_weight=residual_weight,
             _init_setup_model=False,
         )
-        if isinstance(self.observation_space, spaces.Dict):
+        if isinstance(getattr(self, "observation_space", None), spaces.Dict):  # no env: no space yet
             raise ValueError("DSBRM does not support Dict observation spaces (DoubleSampleReplayBuffer stores arrays)")
         if _init_setup_model:
             self._setup_model()

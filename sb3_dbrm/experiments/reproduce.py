@@ -22,7 +22,7 @@ import yaml
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
-from sb3_dbrm.experiments.spec import SpecError, SweepSpec, parse_spec
+from sb3_dbrm.experiments.spec import ALGORITHMS, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, read_json
 from sb3_dbrm.experiments.sweep import EXECUTORS, run_sweep
 
@@ -30,15 +30,17 @@ EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "facto
 SPEC_FILES = {
     "onpolicy": "onpolicy.yml",
     "noise": "mountaincar_noise.yml",
+    # the noise sweep's other envs (beyond the thesis), with DSBRM as the third arm as on MountainCar
+    "noise_envs": "noise_envs.yml",
     "offline": "offline.yml",
     "pnorm": "pnorm_offline.yml",
     # the factor study (beyond the thesis) runs two sweeps
     "factors": "factors_residual_weight.yml",
     "timeouts": "factors_timeouts.yml",
 }
-# What each experiment needs run first (the noise sweep's noise-0 runs are the on-policy MountainCar runs)
+# What each experiment needs run first
 NEEDS = {
-    "noise": ("onpolicy",),
+    "noise": ("noise", "noise_envs"),
     "offline": ("onpolicy",),
     "drift": ("onpolicy", "offline"),
     "factors": ("onpolicy", "factors", "timeouts"),
@@ -57,7 +59,9 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "factors": {"grid.seed": FACTOR_SEEDS},
         "timeouts": {"grid.seed": FACTOR_SEEDS},
         "onpolicy": {"grid.seed": QUICK_SEEDS},
-        "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.2, 0.4]},
+        # noise 0 included: DSBRM has no on-policy run to reuse (for DQN and DBRM these repeat the on-policy ones)
+        "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.0, 0.2, 0.4]},
+        "noise_envs": {"grid.seed": QUICK_SEEDS, "grid.env": ["CartPole-v1"], "grid.noise_level": [0.0, 0.2, 0.4]},
         "offline": {"n_timesteps": 60_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 60_000},
         "pnorm": {
             "n_timesteps": 60_000,
@@ -78,6 +82,12 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                 "grid.noise_level": [0.0, 0.4],
                 "hyperparams.dqn.learning_starts": 100,
                 "hyperparams.dbrm.learning_starts": 100,
+                "hyperparams.dsbrm.learning_starts": 100,
+            },
+            "noise_envs": {
+                "grid.env": ["CartPole-v1"],
+                "grid.noise_level": [0.0, 0.4],
+                **{f"hyperparams.{algo}.learning_starts": 100 for algo in ("dqn", "dbrm", "dsbrm")},
             },
             "offline": {"dataset.n_steps": 300, "dataset.hyperparams.learning_starts": 100},
             "pnorm": {
@@ -176,11 +186,7 @@ class Reproduction:
         if experiment == "onpolicy":
             return thesis.onpolicy_section(self.sweep("onpolicy"), self.out)
         if experiment == "noise":
-            frame = self.sweep("noise")
-            if 0.0 not in set(frame["noise_level"]):
-                onpolicy = self.sweep("onpolicy")
-                frame = pd.concat([onpolicy[onpolicy["env"] == "MountainCar-v0"], frame], ignore_index=True)
-            return thesis.noise_section(frame, self.out)
+            return self.noise()
         if experiment == "offline":
             return thesis.offline_section(self.sweep("offline"), self.sweep("onpolicy"), self.out)
         if experiment == "pnorm":
@@ -202,6 +208,32 @@ class Reproduction:
         self.seconds["chain"] = time.perf_counter() - start
         self.descriptions["chain"] = "tabular, 60 full-batch updates, learning rate 0.25"
         return section
+
+    def noise(self):  # -> reports.thesis.Section
+        """Thesis Fig. 4.2 (MountainCar, DSBRM as a third arm), then DSBRM beside DQN and DBRM on every env swept."""
+        from sb3_dbrm.reports import thesis
+        from sb3_dbrm.reports.double_sampling import double_sampling_claims, double_sampling_markdown
+
+        mountaincar, others = (self.sweep(name) for name in NEEDS["noise"])
+        section = thesis.noise_section(mountaincar, self.out)
+        frame = pd.concat([mountaincar, others], ignore_index=True)
+        bias = self.bias_terms(frame)
+        section.markdown += double_sampling_markdown(frame, bias, self.out)
+        section.claims += double_sampling_claims(frame, thesis.MARGINS, thesis.BREAKDOWN)
+        return section
+
+    def bias_terms(self, frame: pd.DataFrame) -> pd.DataFrame:
+        """The bias term and ε_dtmn of every run's final model on its env (``run_id``, ``bias_term``, ``epsilon_dtmn``)."""
+        from sb3_dbrm.reports.double_sampling import measure_bias
+
+        start = time.perf_counter()
+        rows = []
+        for run in frame.drop_duplicates("run_id").itertuples():
+            model = ALGORITHMS[run.algo].load(self.root / run.sweep / run.run_id / "model.zip", device="cpu")
+            rows.append({"run_id": run.run_id, **measure_bias(model, run.env, run.noise_level, seed=int(run.seed))})
+        self.seconds["bias"] = time.perf_counter() - start
+        self.descriptions["bias"] = f"bias term of {len(rows)} final models, 100 states x 10 clones each"
+        return pd.DataFrame(rows, columns=["run_id", "bias_term", "epsilon_dtmn"])
 
     def drift(self) -> pd.DataFrame:
         """Residuals (a)-(d) for each seed's trained on-policy and off-policy DBRM agents on Acrobot-v1."""

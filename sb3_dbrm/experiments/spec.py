@@ -26,10 +26,10 @@ from gymnasium import spaces
 from stable_baselines3 import DQN
 from torch import nn
 
-from sb3_dbrm import DBRM, PNormDBRM  # importing sb3_dbrm registers its environments
+from sb3_dbrm import DBRM, DSBRM, PNormDBRM  # importing sb3_dbrm registers its environments
 from sb3_dbrm.common.checks import check_dqn_params
 
-ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM, "dsbrm": DSBRM}
 MODES = ("online", "offline")
 DATASET_POLICIES = ("learning", "trained")
 GRID_KEYS = ("algo", "env", "noise_level", "seed")
@@ -429,6 +429,8 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
     for algo in values["algo"]:
         if not isinstance(algo, str) or algo not in ALGORITHMS:
             raise SpecError(f"grid.algo: unknown algorithm {algo!r}; allowed values: {', '.join(ALGORITHMS)}")
+        if mode == "offline" and issubclass(ALGORITHMS[algo], DSBRM):
+            raise SpecError(f"grid.algo: {algo} needs a second next state per transition, which datasets lack; use online")
     for env_id in values["env"]:
         _check_env(env_id, "grid.env")
     for level in values["noise_level"]:
