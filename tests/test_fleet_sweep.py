@@ -119,3 +119,36 @@ def test_cli_engine_flag(engine: str, tmp_path: Path, capsys: pytest.CaptureFixt
         assert not (tmp_path / "out").exists()
     else:
         assert main([str(path), "--out", str(tmp_path / "out"), "--engine", engine, "--workers", "1", "--no-progress"]) == 0
+
+
+def test_killed_fleet_sweep_resumes_to_the_same_results(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    raw = spec(n_timesteps=1_200, grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": [0, 1]})
+    path = tmp_path / "spec.yml"
+    path.write_text(yaml.safe_dump(raw))
+
+    def command(out: Path) -> list[str]:
+        return [sys.executable, "-m", "sb3_dbrm", "run", str(path), "--out", str(out), "--engine", "fleet", "--no-progress"]
+
+    subprocess.run(command(tmp_path / "straight"), check=True)
+    process = subprocess.Popen(command(tmp_path / "killed"))
+    deadline = time.time() + 120
+    while process.poll() is None and time.time() < deadline:
+        if list((tmp_path / "killed" / "tiny" / FLEETS_FOLDER).glob("*/fleet_checkpoint.pt")):
+            break
+        time.sleep(0.01)
+    assert process.poll() is None, "the sweep ended before it could be killed"
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (tmp_path / "killed" / "tiny" / "results.csv").exists()
+    subprocess.run(command(tmp_path / "killed"), check=True)
+    straight = pd.read_csv(tmp_path / "straight" / "tiny" / "results.csv")
+    resumed = pd.read_csv(tmp_path / "killed" / "tiny" / "results.csv")
+    pd.testing.assert_frame_equal(straight, resumed)
