@@ -22,6 +22,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DQN
+from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import ReplayBufferSamples, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule, get_device
 
@@ -203,6 +204,8 @@ class Fleet:
             raise ValueError("the fleet's `train_freq` counts steps: members' episodes end at different steps")
         if set(template.replay_buffer_kwargs) - {"handle_timeout_termination"}:
             raise ValueError("the fleet's `replay_buffer_kwargs` may only hold `handle_timeout_termination`")
+        if type(template.policy.q_net.features_extractor) is not FlattenExtractor:
+            raise ValueError("the fleet's networks are MLPs on flat observations: no features_extractor_class")
         optimizer = template.policy.optimizer
         if type(optimizer) is not th.optim.Adam:
             raise ValueError(f"the fleet runs Adam, not {type(optimizer).__name__}")
