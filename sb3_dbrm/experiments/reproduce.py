@@ -61,7 +61,12 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "onpolicy": {"grid.seed": QUICK_SEEDS},
         # noise 0 included: DSBRM has no on-policy run to reuse (for DQN and DBRM these repeat the on-policy ones)
         "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.0, 0.2, 0.4]},
-        "noise_envs": {"grid.seed": QUICK_SEEDS, "grid.env": ["CartPole-v1"], "grid.noise_level": [0.0, 0.2, 0.4]},
+        "noise_envs": {
+            "grid.seed": QUICK_SEEDS,
+            "grid.env": ["CartPole-v1"],
+            "n_timesteps": {"CartPole-v1": 30_000},
+            "grid.noise_level": [0.0, 0.2, 0.4],
+        },
         "offline": {"n_timesteps": 60_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 60_000},
         "pnorm": {
             "n_timesteps": 60_000,
