@@ -27,6 +27,11 @@ format: install
 	$(PY) -m ruff check --fix .
 	$(PY) -m ruff format .
 
+# mypy, as SB3 and sb3-contrib type-check; not in .ci/run until it passes (94 errors in 28 files when added,
+# most from SB3's and pandas' loose annotations: Optional attributes, Schedule | float, DataFrame indexing)
+type: install
+	$(PY) -m mypy sb3_dbrm
+
 benchmark: install
 	$(PY) benchmarks/throughput.py
 

@@ -19,7 +19,19 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: unknown command {argv[0]!r}", file=sys.stderr)
             return 2
         return 0 if argv else 2
-    module = importlib.import_module(COMMANDS[argv[0]])
+    from sb3_dbrm.common.extras import missing_extra, missing_module_message
+
+    # checked before anything runs: a sweep whose workers each fail on a missing module writes a folder of failures
+    missing = missing_extra("experiments") if argv[0] in ("run", "reproduce") else None
+    if missing is not None:
+        error = ModuleNotFoundError(name=missing)
+        print(f"error: {missing_module_message(error, f'python -m sb3_dbrm {argv[0]}')}", file=sys.stderr)
+        return 2
+    try:
+        module = importlib.import_module(COMMANDS[argv[0]])
+    except ModuleNotFoundError as error:  # an optional extra not installed
+        print(f"error: {missing_module_message(error, f'python -m sb3_dbrm {argv[0]}')}", file=sys.stderr)
+        return 2
     return module.main(argv[1:])
 
 

@@ -153,7 +153,8 @@ DQN_RULES: dict[str, Callable[[str, Any], Any]] = {
     "tau": lambda name, value: real(name, value, 0.0, 1.0),
     "gamma": probability,
     "train_freq": _train_freq,
-    "gradient_steps": lambda name, value: integer(name, value, minimum=1, also=(-1,)),
+    # 0: no gradient step (SB3 allows it), -1: as many as environment steps
+    "gradient_steps": lambda name, value: integer(name, value, minimum=0, also=(-1,)),
     "replay_buffer_kwargs": _mapping_or_none,
     "optimize_memory_usage": boolean,
     "n_steps": lambda name, value: integer(name, value, minimum=1),

@@ -22,6 +22,7 @@ from typing import Any
 import gymnasium as gym
 
 import sb3_dbrm  # noqa: F401  (registers the sb3_dbrm/... env ids)
+from sb3_dbrm.common.extras import missing_module_message
 from sb3_dbrm.zoo.registry import HYPERPARAMS_DIR, hyperparams_path, register_algos
 from sb3_dbrm.zoo.validation import ZooConfigError, check_env_kwargs
 
@@ -256,4 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[command](args)
     except ZooConfigError as error:
         print(f"{PROG} {command}: error: {error}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as error:  # an optional extra not installed (seaborn for the plots, ...)
+        print(f"{PROG} {command}: error: {missing_module_message(error, f'{PROG} {command}')}", file=sys.stderr)
         return 2
