@@ -1,5 +1,6 @@
 """The reproduction's report logic on synthetic results whose verdicts are known, and its command line."""
 
+import json
 import re
 
 import numpy as np
@@ -166,6 +167,7 @@ def test_chain_experiment_from_the_command_line(tmp_path, capsys):
         (["all", "--out", "FILE"], "argument --out: FILE is a file, not a folder"),
         (["all", "--out", "FILE/sub"], "argument --out: FILE/sub is under "),
         (["all", "--address", "auto"], "--address is for --executor ray"),
+        (["all", "--engine", "gpu"], "argument --engine: invalid choice: 'gpu'"),
     ],
 )
 def test_bad_arguments_are_usage_errors_and_write_nothing(args, message, tmp_path, monkeypatch, capsys):
@@ -188,6 +190,21 @@ def test_smoke_profile_end_to_end(tmp_path):
     assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
     # A rerun finds every run finished and only rebuilds the report
     assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+
+
+@pytest.mark.slow
+def test_smoke_profile_on_the_fleet_engine(tmp_path):
+    # on-policy and off-policy sweeps as fleets, read by the same reports
+    assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1", "--engine", "fleet"]) == 0
+    assert "--engine fleet" in (tmp_path / "REPORT.md").read_text()
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
+    markers = [
+        json.loads(path.read_text())
+        for sweep in ("onpolicy", "offline")
+        for path in tmp_path.glob(f"runs/{sweep}/*/done.json")
+    ]
+    assert markers and all(marker.get("engine") == "fleet" for marker in markers)
 
 
 def _report_section(report: str, title: str) -> str:

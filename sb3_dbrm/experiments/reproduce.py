@@ -24,7 +24,7 @@ from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import ALGORITHMS, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, read_json
-from sb3_dbrm.experiments.sweep import EXECUTORS, run_sweep
+from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
 SPEC_FILES = {
@@ -158,8 +158,17 @@ class Reproduction:
     :param address: Ray cluster address
     """
 
-    def __init__(self, out: Path, profile: str, workers: int, executor: str = "process", address: str | None = None):
+    def __init__(
+        self,
+        out: Path,
+        profile: str,
+        workers: int,
+        executor: str = "process",
+        address: str | None = None,
+        engine: str = DEFAULT_ENGINE,
+    ):
         self.out, self.profile, self.workers, self.executor, self.address = out, profile, workers, executor, address
+        self.engine = engine
         self.root = out / "runs"
         self.frames: dict[str, pd.DataFrame] = {}
         self.descriptions: dict[str, str] = {}
@@ -171,7 +180,7 @@ class Reproduction:
         if experiment not in self.frames:
             spec = profile_spec(experiment, self.profile)
             start = time.perf_counter()
-            report = run_sweep(spec, self.root, self.workers, self.executor, self.address)
+            report = run_sweep(spec, self.root, self.workers, self.executor, self.address, engine=self.engine)
             if report.failed:
                 raise RuntimeError(f"{experiment}: {len(report.failed)} runs failed: {report.failed[0].error}")
             self.seconds[experiment] = time.perf_counter() - start
@@ -270,6 +279,7 @@ def reproduce(
     workers: int,
     executor: str = "process",
     address: str | None = None,
+    engine: str = DEFAULT_ENGINE,
 ) -> list:
     """
     Run the experiments and write ``REPORT.md``, the figures and ``results.csv`` (every evaluation) to ``out``.
@@ -280,6 +290,7 @@ def reproduce(
     :param workers: parallel runs
     :param executor: ``process`` or ``ray``
     :param address: Ray cluster address
+    :param engine: ``fleet`` or ``sb3`` (see :func:`~sb3_dbrm.experiments.sweep.run_sweep`)
     :return: the claims with their verdicts
     """
     from sb3_dbrm.reports.thesis import write_report
@@ -287,7 +298,7 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    job = Reproduction(out, profile, workers, executor, address)
+    job = Reproduction(out, profile, workers, executor, address, engine)
     sections = [job.section(experiment) for experiment in experiments]
     total = time.perf_counter() - start
     if job.frames:
@@ -296,7 +307,7 @@ def reproduce(
         f"# Reproduction of the thesis's experiments: profile `{profile}`",
         "",
         f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}"
-        f" --workers {workers}` in {total / 60:.1f} minutes ({os.cpu_count()} CPUs).",
+        f" --workers {workers} --engine {engine}` in {total / 60:.1f} minutes ({os.cpu_count()} CPUs).",
         "Every figure shows the mean over seeds with its 95% bootstrap CI (1 000 resamples, scipy.stats.bootstrap);",
         "losses are the means of the logged `train/loss` and `train/bellman_residual` between consecutive evaluations",
         "(a window of a tenth of the run, where the thesis smoothed over 6 250 updates). Evaluation: 100 episodes",
@@ -326,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int_at_least(1), default=os.cpu_count() or 1)
     parser.add_argument("--executor", choices=EXECUTORS, default="process")
     parser.add_argument("--address", default=None, help="Ray cluster address (auto or HOST:PORT)")
+    parser.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"fleet or sb3 (default: {DEFAULT_ENGINE})")
     args = parser.parse_args(argv)
     if args.address is not None and args.executor != "ray":
         parser.error("--address is for --executor ray")
@@ -344,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         for experiment in experiments:  # every spec is checked before anything runs
             for name in {experiment, *NEEDS.get(experiment, ())} & set(SPEC_FILES):
                 profile_spec(name, args.profile)
-        claims = reproduce(experiments, args.profile, args.out, args.workers, args.executor, args.address)
+        claims = reproduce(experiments, args.profile, args.out, args.workers, args.executor, args.address, args.engine)
     except SpecError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
