@@ -4,7 +4,8 @@
 
 - Online: SB3's DQN and the project's DBRM (one model, one process), each after its ``learning_starts``
   transitions, learning ``--sb3-steps`` steps; fleets of DBRM (and DQN at the largest size) of K members
-  timed over ``--fleet-steps`` steps after their ``learning_starts``. Thesis settings throughout: every step
+  timed over ``--fleet-steps`` steps after their ``learning_starts``. Every contender runs once a round, in
+  turn, for ``--rounds`` rounds; each rate is the median over the rounds. Thesis settings throughout: every step
   is an environment step and a gradient step of every member.
 - Offline: ``train_offline`` (DBRM and DQN) against ``Fleet.learn_offline`` on one shared dataset of random
   CartPole transitions, in member-updates (gradient steps of one member) per second.
@@ -35,13 +36,8 @@ from sb3_dbrm.offline import TransitionDataset, train_offline
 LEARNING_STARTS = THESIS_HYPERPARAMS["learning_starts"]
 
 
-def median_time(function: Callable[[], float], rounds: int) -> float:
-    """The median over rounds of what ``function`` returns (a duration)."""
-    return statistics.median(function() for _ in range(rounds))
-
-
-def sb3_online_rate(model_class: type[DQN], env_id: str, steps: int, rounds: int) -> float:
-    """Environment steps per second of one SB3 model, after its learning_starts."""
+def sb3_online_timer(model_class: type[DQN], env_id: str, steps: int) -> Callable[[], float]:
+    """A function timing ``steps`` environment steps of one SB3 model (its buffer filled to learning_starts first)."""
     hyperparams = THESIS_DQN_HYPERPARAMS if model_class is DQN else THESIS_HYPERPARAMS
     model = model_class("MlpPolicy", env_id, seed=0, device="cpu", **hyperparams)
     model.learn(LEARNING_STARTS)
@@ -49,13 +45,13 @@ def sb3_online_rate(model_class: type[DQN], env_id: str, steps: int, rounds: int
     def run() -> float:
         start = time.perf_counter()
         model.learn(steps, reset_num_timesteps=False)
-        return time.perf_counter() - start
+        return steps / (time.perf_counter() - start)
 
-    return steps / median_time(run, rounds)
+    return run
 
 
-def fleet_online_rate(algo: str, env_id: str, k: int, steps: int) -> float:
-    """Agent-steps per second of a fleet of k members, timed after learning_starts."""
+def fleet_online_timer(algo: str, env_id: str, k: int, steps: int) -> Callable[[], float]:
+    """A function timing a fleet of k members over ``steps`` steps after its learning_starts (agent-steps/s)."""
     fleet = Fleet(algo, env_id, seeds=range(k), device="cpu")
     marks: dict[str, float] = {}
     step = fleet._online_step
@@ -66,8 +62,21 @@ def fleet_online_rate(algo: str, env_id: str, k: int, steps: int) -> float:
         step(*args, **kwargs)
 
     fleet._online_step = timed_step  # type: ignore[method-assign]
-    fleet.learn(LEARNING_STARTS + steps)
-    return k * steps / (time.perf_counter() - marks["start"])
+
+    def run() -> float:
+        fleet.learn(LEARNING_STARTS + steps)
+        return k * steps / (time.perf_counter() - marks["start"])
+
+    return run
+
+
+def interleaved_medians(timers: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
+    """Each timer's median rate over rounds, the timers taking turns so that a slow patch of the machine hits all alike."""
+    rates: dict[str, list[float]] = {name: [] for name in timers}
+    for _ in range(rounds):
+        for name, timer in timers.items():
+            rates[name].append(timer())
+    return {name: statistics.median(values) for name, values in rates.items()}
 
 
 def random_dataset(env_id: str, n: int, seed: int = 0) -> TransitionDataset:
@@ -92,26 +101,30 @@ def random_dataset(env_id: str, n: int, seed: int = 0) -> TransitionDataset:
     )
 
 
-def sb3_offline_rate(model_class: type[DQN], dataset: TransitionDataset, env_id: str, steps: int, rounds: int) -> float:
-    """Gradient steps per second of train_offline."""
+def sb3_offline_timer(model_class: type[DQN], dataset: TransitionDataset, env_id: str, steps: int) -> Callable[[], float]:
+    """A function timing ``steps`` gradient steps of train_offline."""
     hyperparams = THESIS_DQN_HYPERPARAMS if model_class is DQN else THESIS_HYPERPARAMS
     model = model_class("MlpPolicy", env_id, seed=0, device="cpu", **hyperparams)
 
     def run() -> float:
         start = time.perf_counter()
         train_offline(model, dataset, steps, log_interval=steps)
-        return time.perf_counter() - start
+        return steps / (time.perf_counter() - start)
 
-    return steps / median_time(run, rounds)
+    return run
 
 
-def fleet_offline_rate(algo: str, dataset: TransitionDataset, env_id: str, k: int, steps: int) -> float:
-    """Member-updates per second of learn_offline on one shared dataset."""
+def fleet_offline_timer(algo: str, dataset: TransitionDataset, env_id: str, k: int, steps: int) -> Callable[[], float]:
+    """A function timing ``steps`` gradient steps of learn_offline on one shared dataset (member-updates/s)."""
     fleet = Fleet(algo, env_id, seeds=range(k), device="cpu")
     fleet.learn_offline(dataset, 20, log_interval=20)  # warm-up
-    start = time.perf_counter()
-    fleet.learn_offline(dataset, steps, log_interval=steps)
-    return k * steps / (time.perf_counter() - start)
+
+    def run() -> float:
+        start = time.perf_counter()
+        fleet.learn_offline(dataset, steps, log_interval=steps)
+        return k * steps / (time.perf_counter() - start)
+
+    return run
 
 
 def memory_per_member(algo: str, env_id: str, k: int) -> dict[str, float]:
@@ -196,13 +209,13 @@ def main(argv: list[str] | None = None) -> None:
     print(f"| env | SB3 DQN | DBRM | {' | '.join(f'fleet K={k}' for k in args.sizes)} | DQN fleet K={largest} |")
     print("|---|" + "---:|" * (len(args.sizes) + 3))
     for env_id in args.envs:
-        rates = {
-            "dqn": sb3_online_rate(DQN, env_id, args.sb3_steps, args.rounds),
-            "dbrm": sb3_online_rate(DBRM, env_id, args.sb3_steps, args.rounds),
+        timers = {
+            "dqn": sb3_online_timer(DQN, env_id, args.sb3_steps),
+            "dbrm": sb3_online_timer(DBRM, env_id, args.sb3_steps),
+            **{f"fleet{k}": fleet_online_timer("dbrm", env_id, k, args.fleet_steps) for k in args.sizes},
+            "dqn_fleet": fleet_online_timer("dqn", env_id, largest, args.fleet_steps),
         }
-        for k in args.sizes:
-            rates[f"fleet{k}"] = fleet_online_rate("dbrm", env_id, k, args.fleet_steps)
-        rates["dqn_fleet"] = fleet_online_rate("dqn", env_id, largest, args.fleet_steps)
+        rates = interleaved_medians(timers, args.rounds)
         online[env_id] = rates
         base = rates["dqn"]
         cells = [f"{rates['dqn']:.0f}", f"{rates['dbrm']:.0f} ({rates['dbrm'] / base:.2f}×)"]
@@ -212,12 +225,12 @@ def main(argv: list[str] | None = None) -> None:
 
     print("\n## Offline (member gradient steps per second, one shared 50k-transition dataset)\n")
     dataset = random_dataset(args.envs[0], 50_000)
-    offline = {
-        "dqn": sb3_offline_rate(DQN, dataset, args.envs[0], 4 * args.offline_steps, args.rounds),
-        "dbrm": sb3_offline_rate(DBRM, dataset, args.envs[0], 4 * args.offline_steps, args.rounds),
+    offline_timers = {
+        "dqn": sb3_offline_timer(DQN, dataset, args.envs[0], 4 * args.offline_steps),
+        "dbrm": sb3_offline_timer(DBRM, dataset, args.envs[0], 4 * args.offline_steps),
+        **{f"fleet{k}": fleet_offline_timer("dbrm", dataset, args.envs[0], k, args.offline_steps) for k in args.sizes},
     }
-    for k in args.sizes:
-        offline[f"fleet{k}"] = fleet_offline_rate("dbrm", dataset, args.envs[0], k, args.offline_steps)
+    offline = interleaved_medians(offline_timers, args.rounds)
     base = offline["dbrm"]
     print(f"| {args.envs[0]} | train_offline DQN | train_offline DBRM | {' | '.join(f'fleet K={k}' for k in args.sizes)} |")
     print("|---|" + "---:|" * (len(args.sizes) + 2))
