@@ -375,6 +375,8 @@ class Fleet:
             elif self._dqn_residual_count > 0:
                 scalars["train/bellman_residual"] = (self._dqn_residual / self._dqn_residual_count).cpu().numpy()
         scalars["train/n_updates"] = np.full(self.n_members, float(self.n_updates))
+        if self.n_updates > 0:
+            scalars["train/learning_rate"] = np.array(self.learning_rates)
         self._reset_train_stats()
         return scalars
 
