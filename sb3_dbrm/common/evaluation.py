@@ -119,6 +119,26 @@ def save_evaluations(path: str | os.PathLike, evaluations: list[tuple[int, Monte
         raise
 
 
+def check_protocol(n_episodes: int, epsilon: float, max_episode_steps: int | None, replace_time_limit: bool) -> None:
+    """
+    Refuse settings of the evaluation protocol that cannot be played, naming the parameter.
+
+    :param n_episodes: episodes per evaluation (>= 1)
+    :param epsilon: random-action probability (in [0, 1])
+    :param max_episode_steps: cap on an episode (>= 1 or ``None``)
+    :param replace_time_limit: make the cap the only time limit (needs a cap)
+    :raises ValueError: naming the parameter, its value and what is allowed
+    """
+    if n_episodes < 1:
+        raise ValueError(f"`n_episodes` must be >= 1 (got {n_episodes})")
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"`epsilon` must be in [0, 1] (got {epsilon})")
+    if max_episode_steps is not None and max_episode_steps < 1:
+        raise ValueError(f"`max_episode_steps` must be >= 1 or None (got {max_episode_steps})")
+    if replace_time_limit and max_episode_steps is None:
+        raise ValueError("`replace_time_limit` needs `max_episode_steps`")
+
+
 class VectorizedEvaluator:
     """
     The thesis's Monte-Carlo evaluation (Section 4.1.5), ``n_episodes`` episodes played as one batch.
@@ -154,16 +174,9 @@ class VectorizedEvaluator:
         n_resamples: int = 1_000,
         confidence_level: float = 0.95,
     ) -> None:
-        if n_episodes < 1:
-            raise ValueError(f"`n_episodes` must be >= 1 (got {n_episodes})")
-        if not 0.0 <= epsilon <= 1.0:
-            raise ValueError(f"`epsilon` must be in [0, 1] (got {epsilon})")
-        if max_episode_steps is not None and max_episode_steps < 1:
-            raise ValueError(f"`max_episode_steps` must be >= 1 or None (got {max_episode_steps})")
+        check_protocol(n_episodes, epsilon, max_episode_steps, replace_time_limit)
         if replace_time_limit and not isinstance(env, str):
             raise ValueError("`replace_time_limit` needs an env id: a factory sets its own time limit")
-        if replace_time_limit and max_episode_steps is None:
-            raise ValueError("`replace_time_limit` needs `max_episode_steps`")
         self.n_episodes = n_episodes
         self.epsilon = epsilon
         self.max_episode_steps = max_episode_steps

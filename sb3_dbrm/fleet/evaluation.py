@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_dbrm.common.evaluation import MonteCarloEvaluation, bootstrap_ci, save_evaluations
+from sb3_dbrm.common.evaluation import MonteCarloEvaluation, bootstrap_ci, check_protocol, save_evaluations
 from sb3_dbrm.fleet.envs import make_fleet_env
 
 QFunction = Callable[[th.Tensor], th.Tensor]
@@ -57,14 +57,7 @@ class FleetEvaluation:
             raise TypeError(f"`eval_env` must be an env id (got {eval_env!r})")
         if n_evals < 2:
             raise ValueError(f"`n_evals` must be >= 2: one before training and one at the end (got {n_evals})")
-        if n_episodes < 1:
-            raise ValueError(f"`n_episodes` must be >= 1 (got {n_episodes})")
-        if not 0.0 <= epsilon <= 1.0:
-            raise ValueError(f"`epsilon` must be in [0, 1] (got {epsilon})")
-        if max_episode_steps is not None and max_episode_steps < 1:
-            raise ValueError(f"`max_episode_steps` must be >= 1 or None (got {max_episode_steps})")
-        if replace_time_limit and max_episode_steps is None:
-            raise ValueError("`replace_time_limit` needs `max_episode_steps`")
+        check_protocol(n_episodes, epsilon, max_episode_steps, replace_time_limit)
         self.eval_env = eval_env
         self.n_evals = n_evals
         self.n_episodes = n_episodes

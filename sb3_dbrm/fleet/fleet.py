@@ -471,17 +471,10 @@ class Fleet:
         try:
             while self.num_timesteps < total_timesteps:
                 self._online_step(total_timesteps, evaluation)
-                if self.num_timesteps % log_interval == 0:
-                    self._dump(self.num_timesteps)
-                if checkpoint_dir is not None and self.num_timesteps % interval == 0:
-                    self.save_checkpoint(checkpoint_dir)
-                if bar is not None:
-                    bar.update(1)
+                self._after_step(log_interval, checkpoint_dir, interval, bar)
             self._finish(evaluation, checkpoint_dir, log_interval)
         finally:
-            if bar is not None:
-                bar.close()
-            self.logs.close()
+            self._close_run(bar)
         return self
 
     def _online_step(self, total_timesteps: int, evaluation: FleetEvaluation | None) -> None:
@@ -567,17 +560,10 @@ class Fleet:
                     self._sync_target()
                 if evaluation is not None and evaluation.due(self.num_timesteps):
                     self._evaluate(evaluation)
-                if self.num_timesteps % log_interval == 0:
-                    self._dump(self.num_timesteps)
-                if checkpoint_dir is not None and self.num_timesteps % interval == 0:
-                    self.save_checkpoint(checkpoint_dir)
-                if bar is not None:
-                    bar.update(1)
+                self._after_step(log_interval, checkpoint_dir, interval, bar)
             self._finish(evaluation, checkpoint_dir, log_interval)
         finally:
-            if bar is not None:
-                bar.close()
-            self.logs.close()
+            self._close_run(bar)
         return self
 
     def _load_datasets(self, datasets: Any) -> None:
@@ -618,6 +604,19 @@ class Fleet:
         self.start_time = time.time()
         if evaluation is not None:
             evaluation.schedule(0, total, self.n_members)
+
+    def _after_step(self, log_interval: int, checkpoint_dir: Any, checkpoint_interval: int, bar: Any) -> None:
+        if self.num_timesteps % log_interval == 0:
+            self._dump(self.num_timesteps)
+        if checkpoint_dir is not None and self.num_timesteps % checkpoint_interval == 0:
+            self.save_checkpoint(checkpoint_dir)
+        if bar is not None:
+            bar.update(1)
+
+    def _close_run(self, bar: Any) -> None:
+        if bar is not None:
+            bar.close()
+        self.logs.close()
 
     def _finish(self, evaluation: FleetEvaluation | None, checkpoint_dir: Any, log_interval: int) -> None:
         if evaluation is not None and evaluation.n_done < evaluation.n_evals:
