@@ -75,7 +75,8 @@ def test_fleet_sweep_writes_the_sb3_layout_and_resumes(tmp_path: Path) -> None:
         assert model.p == json.loads((folder / "config.json").read_text())["hyperparams"]["p"]
         evaluations = np.load(folder / "evaluations.npz")
         assert list(evaluations["timesteps"]) == [0, 75, 150]
-    assert (tmp_path / "tiny" / FLEETS_FOLDER).is_dir()
+    # the checkpoints are deleted once their runs are done
+    assert (tmp_path / "tiny" / FLEETS_FOLDER).is_dir() and not list((tmp_path / "tiny" / FLEETS_FOLDER).iterdir())
     # a second invocation finds everything done
     again = run_sweep(parse_spec(raw), tmp_path, workers=1, progress=False, engine="fleet")
     assert again.n_skipped == 4 and not again.outcomes

@@ -8,12 +8,14 @@ otherwise each variant is a fleet of its seeds. Every run keeps its own folder, 
 :mod:`sb3_dbrm.experiments.runs` writes it (config, TensorBoard, evaluations, model, tidy results, done
 marker last), so reports, resumption and ``--engine sb3`` read and mix them alike. A fleet holds the locks
 of all its runs' folders while it trains and checkpoints under ``<root>/<sweep>/.fleets/<group>``: a killed
-sweep restarted with the same command resumes each fleet from its last checkpoint.
+sweep restarted with the same command resumes each fleet from its last checkpoint, which is deleted once
+every run of the fleet is marked done.
 """
 
 import hashlib
 import json
 import os
+import shutil
 import socket
 import time
 import traceback
@@ -176,6 +178,8 @@ def _execute_held(group: FleetGroup, root: str, start: float) -> list[Outcome]:
         marker.update(finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"), engine="fleet", fleet=group.group_id)
         atomic_write_json(folder / DONE_FILE, marker)
         outcomes.append(Outcome("run", run.run_id, "done", seconds, summary))
+    # every run is marked done: the checkpoint (buffers included, up to hundreds of MB) has no more use
+    shutil.rmtree(checkpoint_dir, ignore_errors=True)
     return outcomes
 
 
