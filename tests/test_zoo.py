@@ -294,11 +294,17 @@ def test_refusal_exits_non_zero_from_the_shell(tmp_path):
     assert not (tmp_path / "logs").exists()
 
 
-def test_failed_setup_leaves_no_run_folder(tmp_path):
+def test_failed_setup_leaves_no_run_folder(tmp_path, monkeypatch):
     logs = tmp_path / "logs"
     (logs / "dbrm").mkdir(parents=True)
-    with pytest.raises(TypeError, match="bogus"):
-        main(["train", "--algo", "dbrm", "--env", "CartPole-v1", "-f", str(logs), "--env-kwargs", "bogus:1"])
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("the env failed after the run folder was made")
+
+    # a failure that no check foresees, once rl-zoo3 has made the run folder
+    monkeypatch.setattr(ZooExperimentManager, "create_envs", fail)
+    with pytest.raises(RuntimeError, match="after the run folder was made"):
+        main(["train", "--algo", "dbrm", "--env", "CartPole-v1", "-f", str(logs)])
     assert [path.name for path in logs.iterdir()] == ["dbrm"]  # what was there stays; the new run folder is gone
     assert not list((logs / "dbrm").iterdir())
 
