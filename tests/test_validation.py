@@ -60,6 +60,7 @@ def test_continuous_actions_are_rejected(model_class):
         ("seed", -1, "`seed` must be None or an integer in [0, 2**32 - 1] (got -1)"),
         ("optimize_memory_usage", "yes", "`optimize_memory_usage` must be True or False (got 'yes', a str)"),
         ("policy_kwargs", [64, 64], "`policy_kwargs` must be None or a dict of keyword arguments"),
+        ("optimize_memory_usage", True, "`optimize_memory_usage=True` needs replay_buffer_kwargs=dict(handle_timeout_"),
     ],
 )
 @pytest.mark.parametrize("model_class", [DBRM, PNormDBRM])

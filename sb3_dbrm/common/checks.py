@@ -177,9 +177,18 @@ def check_dqn_params(params: dict[str, Any]) -> dict[str, Any]:
 
     :param params: keyword arguments of ``DQN``, ``DBRM`` or ``PNormDBRM``
     :return: the same arguments, NumPy numbers converted to Python's
-    :raises ValueError: naming the first parameter refused, its value and what is allowed
+    :raises ValueError: naming the first parameter refused, its value and what is allowed (or the pair of values
+        that SB3 cannot take together)
     """
-    return {name: DQN_RULES[name](name, value) if name in DQN_RULES else value for name, value in params.items()}
+    checked = {name: DQN_RULES[name](name, value) if name in DQN_RULES else value for name, value in params.items()}
+    # SB3's ReplayBuffer refuses the pair only when it is built (after rl-zoo3 has made its run folder)
+    timeouts = (checked.get("replay_buffer_kwargs") or {}).get("handle_timeout_termination", True)
+    if checked.get("optimize_memory_usage") and checked.get("replay_buffer_class") is None and timeouts:
+        raise ValueError(
+            "`optimize_memory_usage=True` needs replay_buffer_kwargs=dict(handle_timeout_termination=False): "
+            "SB3's ReplayBuffer cannot do both"
+        )
+    return checked
 
 
 def int_at_least(minimum: int) -> Callable[[str], int]:

@@ -134,6 +134,7 @@ class DBRM(DQN):
                 train_freq=train_freq,
                 gradient_steps=gradient_steps,
                 replay_buffer_kwargs=replay_buffer_kwargs,
+                replay_buffer_class=replay_buffer_class,
                 optimize_memory_usage=optimize_memory_usage,
                 n_steps=n_steps,
                 exploration_fraction=exploration_fraction,
@@ -149,7 +150,6 @@ class DBRM(DQN):
         super().__init__(
             policy,
             env,
-            replay_buffer_class=replay_buffer_class,
             tensorboard_log=tensorboard_log,
             device=device,
             _init_setup_model=False,
