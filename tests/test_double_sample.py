@@ -30,8 +30,10 @@ def four_sigma(p: float, n: int) -> float:
 
 def test_known_envs_are_snapshotted_others_copied_and_uncopyable_ones_refused():
     for env_id in ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "sb3_dbrm/NoisyCartPole-v1", "sb3_dbrm/BairdStar-v0"):
-        assert DoubleSampleWrapper(RandomActionWrapper(gym.make(env_id), 0.2)).snapshot == "state"
-    assert DoubleSampleWrapper(Opaque(gym.make("CartPole-v1"))).snapshot == "copy"
+        wrapped = DoubleSampleWrapper(RandomActionWrapper(gym.make(env_id), 0.2))
+        assert wrapped.snapshot == "state" and not wrapped.undeclared, wrapped.undeclared
+    opaque = DoubleSampleWrapper(Opaque(gym.make("CartPole-v1")))
+    assert opaque.snapshot == "copy" and opaque.undeclared == [f"{__name__}.Opaque"]
     with pytest.raises(TypeError, match=r"cannot be deep-copied.*register_step_state"):
         DoubleSampleWrapper(Uncopyable(gym.make("CartPole-v1")))
 
@@ -67,7 +69,7 @@ def test_the_first_trajectory_is_the_one_without_the_wrapper(env_id, opaque):
         return RandomActionWrapper(Opaque(env) if opaque else env, 0.3)
 
     wrapped = DoubleSampleWrapper(make())
-    assert wrapped.snapshot == ("copy" if opaque else "state")
+    assert wrapped.snapshot == ("copy" if opaque else "state"), wrapped.undeclared
     with_second, infos = _rollout(wrapped, 600, seed=3)
     without, _ = _rollout(make(), 600, seed=3)
     assert _same(with_second, without)

@@ -275,7 +275,7 @@ def test_save_load_and_continue(tmp_path):
     model.save(tmp_path / "dsbrm")
     loaded = DSBRM.load(tmp_path / "dsbrm", env=gym.make("CartPole-v1"))
     assert loaded.residual_weight == 0.5 and isinstance(loaded.replay_buffer, DoubleSampleReplayBuffer)
-    assert loaded.env.envs[0].get_wrapper_attr("snapshot") == "state"
+    assert loaded.env.envs[0].get_wrapper_attr("snapshot") == "state", loaded.env.envs[0].get_wrapper_attr("undeclared")
     obs = np.zeros((1, 4), dtype=np.float32)
     assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     loaded.learn(100)

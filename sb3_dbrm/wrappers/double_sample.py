@@ -73,7 +73,7 @@ class DoubleSampleWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
     P(s, a) independently of s'; the first trajectory is untouched: the env then steps from exactly the
     state, and with exactly the generators, it had before, as if the wrapper were not there.
 
-    Snapshots come in two kinds (``self.snapshot``):
+    Snapshots come in two kinds (``self.snapshot``; ``self.undeclared`` names the layers that force a copy):
 
     - ``"state"``: every layer of the wrapped chain is of a class whose step state is known
       (:data:`STEP_STATE`: gymnasium's classic-control envs, ``TimeLimit``, ``OrderEnforcing``,
@@ -96,7 +96,10 @@ class DoubleSampleWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
         layers = _layers(env)
-        self.snapshot = "state" if all(type(layer) in STEP_STATE for layer in layers) else "copy"
+        self.undeclared = [
+            f"{type(layer).__module__}.{type(layer).__qualname__}" for layer in layers if type(layer) not in STEP_STATE
+        ]
+        self.snapshot = "copy" if self.undeclared else "state"
         if self.snapshot == "state":
             # (layer, attribute) of every generator a step may use, in a fixed order: one stream each
             self._rng_slots = [(layer, name) for layer in layers for name in STEP_RNGS.get(type(layer), ())]
