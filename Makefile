@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: install quickstart test lint format type benchmark clean
+.PHONY: install quickstart test test-install lint format type benchmark clean
 
 $(VENV)/.installed: pyproject.toml requirements-dev.txt
 	python3 -m venv $(VENV)
@@ -18,6 +18,10 @@ quickstart: install
 
 test: install
 	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+
+# A wheel built from the repository, installed without extras into an empty venv, run from outside the repository
+test-install: install
+	$(PY) -m pytest -m install tests/test_install.py
 
 lint: install
 	$(PY) -m ruff check .

@@ -1,6 +1,9 @@
 """
 The package as a user gets it: a wheel built from the repository, installed without extras into an empty virtual
 environment, run from a folder outside the repository (the YAML and the specs come from the installed package).
+
+Minutes (the dependencies are downloaded and installed anew): not in the default run (``addopts``), but
+``make test-install``, a step of its own in ``.ci/run``.
 """
 
 import subprocess
@@ -16,7 +19,7 @@ def _run(command: list[str], cwd: Path, timeout: float = 600) -> subprocess.Comp
     return subprocess.run([str(part) for part in command], cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.slow
+@pytest.mark.install
 def test_wheel_without_extras_runs_the_zoo_and_names_the_missing_extras(tmp_path):
     dist, env, outside = tmp_path / "dist", tmp_path / "env", tmp_path / "outside"
     outside.mkdir()
