@@ -28,6 +28,7 @@ import pandas as pd
 import yaml
 
 from sb3_dbrm.experiments import parse_spec, run_sweep
+from sb3_dbrm.experiments.results import collect_results
 
 
 def permutation_p_value(a: np.ndarray, b: np.ndarray) -> float:
@@ -52,16 +53,17 @@ def bootstrap_difference(a: np.ndarray, b: np.ndarray, n_resamples: int = 10_000
     return float(low), float(high)
 
 
-def task_seconds(sweep_folder: Path) -> float:
-    """The sum of the wall clocks of a sweep's tasks (a fleet's runs share one task, counted once)."""
-    seen, total = set(), 0.0
+def task_seconds(sweep_folder: Path) -> tuple[float, int]:
+    """The sum of the wall clocks of a sweep's finished tasks (a fleet's runs share one task, counted once), and its runs."""
+    seen, total, runs = set(), 0.0, 0
     for done in sweep_folder.glob("*/done.json"):
         marker = json.loads(done.read_text())
+        runs += 1
         task = marker.get("fleet", done.parent.name)
         if task not in seen:
             seen.add(task)
             total += marker["seconds"]
-    return total
+    return total, runs
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -70,6 +72,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results/fleet")
+    parser.add_argument("--analyze-only", action="store_true", help="only tabulate the runs finished so far (n per cell)")
     args = parser.parse_args(argv)
     text = resources.files("sb3_dbrm.experiments").joinpath("specs/onpolicy.yml").read_text()
     raw = yaml.safe_load(text)
@@ -79,15 +82,16 @@ def main(argv: list[str] | None = None) -> None:
     spec = parse_spec(raw)
     out = Path(args.out)
     seconds = {}
-    for engine in ("fleet", "sb3"):
+    for engine in () if args.analyze_only else ("fleet", "sb3"):
         start = time.perf_counter()
         report = run_sweep(spec, out / "runs" / engine, workers=args.workers, engine=engine)
         seconds[engine] = time.perf_counter() - start
         if report.failed:
             raise SystemExit(f"{len(report.failed)} {engine} runs failed: {report.failed[0].error}")
     frames = []
+    wanted = [run.run_id for run in spec.runs]
     for engine in ("fleet", "sb3"):
-        frame = pd.read_csv(out / "runs" / engine / "equivalence" / "results.csv")
+        frame = collect_results(out / "runs" / engine / "equivalence", wanted)  # the finished runs
         final = frame.loc[frame.groupby("run_id")["timestep"].idxmax()]
         frames.append(final.assign(engine=engine)[["engine", "algo", "env", "seed", "timestep", "mc_return", "q0", "mc0"]])
     table = pd.concat(frames, ignore_index=True).sort_values(["algo", "env", "engine", "seed"])
@@ -97,27 +101,31 @@ def main(argv: list[str] | None = None) -> None:
         "# Fleet engine against one SB3 model per run (thesis settings, on-policy)",
         "",
         f"`python benchmarks/fleet_equivalence.py --envs {' '.join(args.envs)} --workers {args.workers}`; "
-        f"n = {args.seeds} seeds per engine and cell; final evaluation (100 episodes, ε = 0.02).",
+        f"n seeds per engine and cell as listed (of {args.seeds}); final evaluation (100 episodes, ε = 0.02).",
         "",
-        "| algo | env | fleet mean | sb3 mean | difference (fleet - sb3) [95% CI] | permutation p |",
-        "|---|---|---:|---:|---:|---:|",
+        "| algo | env | n fleet | n sb3 | fleet mean | sb3 mean | difference (fleet - sb3) [95% CI] | permutation p |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for (algo, env), group in table.groupby(["algo", "env"]):
         fleet = group.loc[group["engine"] == "fleet", "mc_return"].to_numpy()
         sb3 = group.loc[group["engine"] == "sb3", "mc_return"].to_numpy()
+        if min(len(fleet), len(sb3)) < 2:
+            lines.append(f"| {algo} | {env} | {len(fleet)} | {len(sb3)} | {fleet.mean():.1f} | - | not enough runs yet | - |")
+            continue
         low, high = bootstrap_difference(fleet, sb3)
         p = permutation_p_value(fleet, sb3) if math.comb(len(fleet) + len(sb3), len(fleet)) <= 500_000 else float("nan")
         lines.append(
-            f"| {algo} | {env} | {fleet.mean():.1f} | {sb3.mean():.1f} | {fleet.mean() - sb3.mean():+.1f} "
+            f"| {algo} | {env} | {len(fleet)} | {len(sb3)} | {fleet.mean():.1f} | {sb3.mean():.1f} | "
+            f"{fleet.mean() - sb3.mean():+.1f} "
             f"[{low:+.1f}, {high:+.1f}] | {p:.2f} |"
         )
     compute = {engine: task_seconds(out / "runs" / engine / "equivalence") for engine in ("fleet", "sb3")}
     lines += [
         "",
-        f"Compute (the sum of the tasks' own wall clocks, one core each): fleet {compute['fleet'] / 60:.1f} min, "
-        f"sb3 {compute['sb3'] / 60:.1f} min ({compute['sb3'] / compute['fleet']:.1f}× less with the fleet); "
-        f"this invocation's wall clock with {args.workers} workers: fleet {seconds['fleet'] / 60:.1f} min, "
-        f"sb3 {seconds['sb3'] / 60:.1f} min.",
+        f"Compute (the sum of the tasks' own wall clocks, one core each, on a machine shared with other jobs): fleet "
+        f"{compute['fleet'][0] / 60:.1f} min for {compute['fleet'][1]} runs, sb3 {compute['sb3'][0] / 60:.1f} min for "
+        f"{compute['sb3'][1]} runs: {compute['fleet'][0] / max(compute['fleet'][1], 1):.0f} s against "
+        f"{compute['sb3'][0] / max(compute['sb3'][1], 1):.0f} s a run.",
         "",
     ]
     (out / "equivalence.md").write_text("\n".join(lines))
