@@ -56,10 +56,12 @@ class StackedQNetwork(nn.Module):
         """
         x = observations
         last = len(self.shapes) - 1
+        in_place = isinstance(self.activation, nn.Tanh)
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = th.baddbmm(bias, x, weight)
             if i < last:
-                x = self.activation(x)
+                # baddbmm's backward does not read its output, so tanh may overwrite it: one buffer less a layer
+                x = x.tanh_() if in_place else self.activation(x)
         return x
 
     def load_member(self, k: int, q_net: QNetwork) -> None:
