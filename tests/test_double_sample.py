@@ -172,3 +172,17 @@ def test_seeded_second_samples_are_reproducible_and_the_seed_changes_them():
 
     assert np.array_equal(seconds(0), seconds(0))
     assert not np.array_equal(seconds(0), seconds(1))
+
+
+def test_rl_zoo3s_patched_time_limit_is_snapshotted_like_gymnasiums():
+    # importing rl-zoo3 (the zoo bridge, or any test module that does) swaps gymnasium's TimeLimit for its subclass
+    pytest.importorskip("rl_zoo3.gym_patches")
+    env = gym.make("CartPole-v1", max_episode_steps=8)
+    assert type(env).__name__ == "PatchedTimeLimit"
+    wrapped = DoubleSampleWrapper(env)
+    assert wrapped.snapshot == "state", wrapped.undeclared
+    wrapped.reset(seed=0)
+    for step in range(1, 9):  # alternating pushes keep the pole up past the limit
+        _, _, terminated, truncated, info = wrapped.step(step % 2)
+        assert not terminated and env.get_wrapper_attr("_elapsed_steps") == step
+        assert info[SECOND_SAMPLE_KEY]["truncated"] == truncated == (step == 8)

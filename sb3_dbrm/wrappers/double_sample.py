@@ -1,6 +1,7 @@
 """A second, independent next state from every (s, a): double sampling for Bellman residual minimization."""
 
 import copy
+import sys
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -51,6 +52,14 @@ def register_step_state(cls: type, attributes: tuple[str, ...], rngs: tuple[str,
         STEP_RNGS[cls] = tuple(rngs)
 
 
+def _declare_rl_zoo3_time_limit() -> None:
+    # Importing rl-zoo3 replaces gymnasium's TimeLimit, for every later gym.make, by a subclass with the same step
+    # state; declared here only once rl-zoo3 is imported, which this module never does itself
+    patches = sys.modules.get("rl_zoo3.gym_patches")
+    if patches is not None:
+        STEP_STATE.setdefault(patches.PatchedTimeLimit, STEP_STATE[TimeLimit])
+
+
 def _layers(env: gym.Env) -> list[gym.Env]:
     layers = [env]
     while isinstance(layers[-1], gym.Wrapper):
@@ -76,7 +85,7 @@ class DoubleSampleWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
     Snapshots come in two kinds (``self.snapshot``; ``self.undeclared`` names the layers that force a copy):
 
     - ``"state"``: every layer of the wrapped chain is of a class whose step state is known
-      (:data:`STEP_STATE`: gymnasium's classic-control envs, ``TimeLimit``, ``OrderEnforcing``,
+      (:data:`STEP_STATE`: gymnasium's classic-control envs, ``TimeLimit`` (and rl-zoo3's patched one), ``OrderEnforcing``,
       ``PassiveEnvChecker``, ``RandomActionWrapper``; others through :func:`register_step_state`).
       The few attributes a step changes are saved and put back, the generators swapped: microseconds.
     - ``"copy"``: any other env is deep-copied (``copy.deepcopy``) at every step and the copy stepped,
@@ -96,6 +105,7 @@ class DoubleSampleWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
         layers = _layers(env)
+        _declare_rl_zoo3_time_limit()
         self.undeclared = [
             f"{type(layer).__module__}.{type(layer).__qualname__}" for layer in layers if type(layer) not in STEP_STATE
         ]
