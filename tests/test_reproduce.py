@@ -188,23 +188,28 @@ def test_smoke_profile_end_to_end(tmp_path):
     assert "residual drift" in report and (tmp_path / "figB_2_drift.png").exists()
     results = pd.read_csv(tmp_path / "results.csv")
     assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
+    # the default engine: every run trained in a fleet
+    markers = [
+        json.loads(path.read_text())
+        for sweep in ("onpolicy", "offline")
+        for path in (tmp_path / "runs" / sweep).glob("*/done.json")
+    ]
+    assert markers and all(marker.get("engine") == "fleet" for marker in markers)
     # A rerun finds every run finished and only rebuilds the report
     assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
 
 
 @pytest.mark.slow
-def test_smoke_profile_on_the_fleet_engine(tmp_path):
-    # on-policy and off-policy sweeps as fleets, read by the same reports
-    assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1", "--engine", "fleet"]) == 0
-    assert "--engine fleet" in (tmp_path / "REPORT.md").read_text()
+def test_smoke_profile_on_the_sb3_engine(tmp_path):
+    # the default engine is the fleet (test_smoke_profile_end_to_end); --engine sb3 trains one model per run
+    assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1", "--engine", "sb3"]) == 0
+    assert "--engine sb3" in (tmp_path / "REPORT.md").read_text()
     results = pd.read_csv(tmp_path / "results.csv")
     assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
-    markers = [
-        json.loads(path.read_text())
-        for sweep in ("onpolicy", "offline")
-        for path in tmp_path.glob(f"runs/{sweep}/*/done.json")
-    ]
-    assert markers and all(marker.get("engine") == "fleet" for marker in markers)
+    folders = [tmp_path / "runs" / sweep for sweep in ("onpolicy", "offline")]
+    markers = [json.loads(path.read_text()) for folder in folders for path in folder.glob("*/done.json")]
+    assert len(markers) == len(results[["sweep", "run_id"]].drop_duplicates())
+    assert not any("engine" in marker for marker in markers)
 
 
 def _report_section(report: str, title: str) -> str:

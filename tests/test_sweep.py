@@ -226,7 +226,8 @@ def test_lock_is_released_when_its_holder_dies(tmp_path):
 
 
 def _cli(spec: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "sb3_dbrm", "run", str(spec), "--out", str(out), "--workers", "1"]
+    # one SB3 model per run: these tests count runs killed mid-grid (the fleet engine's are in test_fleet_sweep.py)
+    return [sys.executable, "-m", "sb3_dbrm", "run", str(spec), "--out", str(out), "--workers", "1", "--engine", "sb3"]
 
 
 def test_killed_sweep_restarts_where_it_stopped(tmp_path):

@@ -28,7 +28,7 @@ from sb3_dbrm.experiments.storage import CONFIG_FILE, atomic_write_bytes, is_don
 
 EXECUTORS = ("process", "ray")
 ENGINES = ("fleet", "sb3")
-DEFAULT_ENGINE = "sb3"
+DEFAULT_ENGINE = "fleet"
 
 
 @dataclass(frozen=True)
