@@ -162,7 +162,8 @@ def double_sampling_figure(frame: pd.DataFrame, bias: pd.DataFrame, path: str | 
             ax.grid(alpha=0.3)
             if row == 0:
                 ax.set_title(env)
-            else:
+            else:  # from 0 (deterministic) over orders of magnitude: linear below 1e-4, logarithmic above
+                ax.set_yscale("symlog", linthresh=1e-4)
                 ax.set_xlabel("noise level")
     axes[0][0].legend(fontsize="small")
     fig.suptitle("Noise sweep with double sampling (ours): final returns and the bias term of each final model")
