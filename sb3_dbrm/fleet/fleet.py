@@ -237,6 +237,11 @@ class Fleet:
         self.residual_weight: float | th.Tensor = betas[0] if len(set(betas)) == 1 else th.tensor(betas, device=self.device)
         ps = [getattr(model, "p", 2.0) for model in per_member]
         self.p: float | th.Tensor = ps[0] if len(set(ps)) == 1 else th.tensor(ps, device=self.device).unsqueeze(1)
+        # per-transition forms of the varied keys, made once rather than at every update
+        if isinstance(self.residual_weight, th.Tensor):
+            self._beta_rows = self.residual_weight.repeat_interleave(self.batch_size).unsqueeze(1)
+        if isinstance(self.p, th.Tensor):
+            self._p_is_two = self.p.squeeze(1) == 2.0
 
     def _build(self) -> None:
         """Networks initialized as SB3 initializes each member's, its optimizer, buffers and streams."""
@@ -305,16 +310,14 @@ class Fleet:
             batch.dones.view(k * b, 1),
             batch.rewards.view(k * b, 1),
         )
-        beta = self.residual_weight
-        if isinstance(beta, th.Tensor):
-            beta = beta.repeat_interleave(b).unsqueeze(1)
+        beta = self._beta_rows if isinstance(self.residual_weight, th.Tensor) else self.residual_weight
         # δ = f(s,a) - r - γ max_a' f(s',a'): the one definition, shared with the SB3 classes
         delta = bellman_residuals(current_q.view(k * b, 1), next_q_values.reshape(k * b, -1), flat, self.gamma, beta)
         delta = delta.view(k, b)
         if self.loss == "huber":
             losses = huber_loss(delta)
         elif isinstance(self.p, th.Tensor):
-            losses = th.where(self.p.squeeze(1) == 2.0, squared_loss(delta), power_mean_loss(delta, self.p))
+            losses = th.where(self._p_is_two, squared_loss(delta), power_mean_loss(delta, self.p))
         elif self.algo == "pnorm_dbrm" and self.p != 2.0:
             losses = power_mean_loss(delta, self.p)
         else:
