@@ -193,9 +193,10 @@ class Reproduction:
         """The saved final model of a run."""
         return self.root / profile_spec(experiment, self.profile).name / run_id / "model.zip"
 
-    def section(self, experiment: str):  # -> reports.thesis.Section
+    def section(self, experiment: str):  # -> reports.sections.Section
         from sb3_dbrm.reports import thesis
         from sb3_dbrm.reports.chain import chain_figure, chain_tables_markdown, chain_verdict, run_chain
+        from sb3_dbrm.reports.sections import Section
 
         if experiment == "onpolicy":
             return thesis.onpolicy_section(self.sweep("onpolicy"), self.out)
@@ -216,14 +217,12 @@ class Reproduction:
         start = time.perf_counter()
         result = run_chain()
         chain_figure(result, self.out / "fig4_4_chain.png")
-        section = thesis.Section(
-            "Chain MDP (Fig. 4.4)", "fig4_4_chain.png", chain_tables_markdown(result), [chain_verdict(result)]
-        )
+        section = Section("Chain MDP (Fig. 4.4)", "fig4_4_chain.png", chain_tables_markdown(result), [chain_verdict(result)])
         self.seconds["chain"] = time.perf_counter() - start
         self.descriptions["chain"] = "tabular, 60 full-batch updates, learning rate 0.25"
         return section
 
-    def noise(self):  # -> reports.thesis.Section
+    def noise(self):  # -> reports.sections.Section
         """Thesis Fig. 4.2 (MountainCar, DSBRM as a third arm), then DSBRM beside DQN and DBRM on every env swept."""
         from sb3_dbrm.reports import thesis
         from sb3_dbrm.reports.double_sampling import double_sampling_claims, double_sampling_markdown

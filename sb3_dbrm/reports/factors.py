@@ -15,7 +15,7 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, greater
 from sb3_dbrm.reports.figures import learning_figure
-from sb3_dbrm.reports.stats import mean_ci
+from sb3_dbrm.reports.sections import Section, diagnostics_table, final_rows
 
 FACTOR_ROWS = (
     ("mc_return", "MC return"),
@@ -24,7 +24,6 @@ FACTOR_ROWS = (
 )
 BASELINE, FULL = "DQN", "DBRM (β = 1)"
 TIMEOUTS = "DBRM, timeouts terminal"
-DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
 
 
 def _variant(row: pd.Series) -> str:
@@ -52,36 +51,6 @@ def factor_frame(onpolicy: pd.DataFrame, factors: list[pd.DataFrame]) -> pd.Data
     return frame.assign(variant=frame.apply(_variant, axis=1))
 
 
-def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "variant")) -> str:
-    """
-    Markdown: per group, the final MC return [95% CI], terminated training episodes, q0, mc0 and action gap.
-
-    :param frame: tidy results with the diagnostics columns (``terminations``, ``q0``, ``mc0``, ``action_gap``)
-    :param by: the grouping columns
-    :return: the table
-    """
-    last = frame.groupby("run_id")["timestep"].transform("max")
-    rows = frame[frame["timestep"] == last].reindex(columns=[*frame.columns, *DIAGNOSTICS.difference(frame.columns)])
-    lines = [
-        "| "
-        + " | ".join(by)
-        + " | seeds | final MC return | terminated training episodes (per seed) | q0 | mc0 | action gap |",
-        "|" + "---|" * len(by) + "---:|---|---|---:|---:|---:|",
-    ]
-    for key, group in rows.sort_values("seed").groupby(list(by), sort=True):
-        keys = key if isinstance(key, tuple) else (key,)
-        per_seed = ", ".join("n/a" if np.isnan(value) else f"{value:.0f}" for value in group["terminations"])
-        cells = [f"{group[column].mean():.3g}" for column in ("q0", "mc0", "action_gap")]
-        lines.append(
-            "| "
-            + " | ".join(map(str, keys))
-            + f" | {len(group)} | {mean_ci(group['mc_return'])} | {per_seed} | "
-            + " | ".join(cells)
-            + " |"
-        )
-    return "\n".join(lines) + "\n"
-
-
 def factor_claims(frame: pd.DataFrame) -> list[Verdict]:
     """
     For each env and each DBRM variant: does it end above plain DBRM (β = 1)? Rule of :func:`greater`.
@@ -91,8 +60,7 @@ def factor_claims(frame: pd.DataFrame) -> list[Verdict]:
     :param frame: the output of :func:`factor_frame`
     :return: the verdicts
     """
-    last = frame.groupby("run_id")["timestep"].transform("max")
-    rows = frame[frame["timestep"] == last]
+    rows = final_rows(frame)
     verdicts = []
     for env, group in rows.groupby("env", sort=True):
         full = group[group["variant"] == FULL].sort_values("seed")["mc_return"].to_numpy()
@@ -115,7 +83,7 @@ def factors_figure(frame: pd.DataFrame, path: str | Path) -> None:
     learning_figure(frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title="Factor study (beyond the thesis)")
 
 
-def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Path):  # -> thesis.Section
+def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Path) -> Section:
     """
     The factor study's part of the report: figure ``factors.png``, the diagnostics table, the findings.
 
@@ -124,8 +92,6 @@ def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Pa
     :param out: the report's folder
     :return: the section
     """
-    from sb3_dbrm.reports.thesis import Section
-
     frame = factor_frame(onpolicy, factors)
     factors_figure(frame, out / "factors.png")
     text = (

@@ -1,7 +1,6 @@
 """The thesis's figures, tables and claims from the tidy results of the reproduction sweeps."""
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +8,7 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
+from sb3_dbrm.reports.sections import Section, diagnostics_table, final_rows
 from sb3_dbrm.reports.stats import mean_ci
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
@@ -17,22 +17,6 @@ MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
 # "Breaks down" / "fails": a mean final return below 80% of the way from the best to the worst return
 BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
-
-
-@dataclass
-class Section:
-    """One experiment's part of the report: its figure, its Markdown, its claims."""
-
-    title: str
-    figure: str | None = None
-    markdown: str = ""
-    claims: list[Verdict] = field(default_factory=list)
-
-
-def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
-    """The last evaluation of each run (one row per run)."""
-    last = frame.groupby("run_id")["timestep"].transform("max")
-    return frame[frame["timestep"] == last]
 
 
 def _finals(frame: pd.DataFrame, column: str = "mc_return", **where: object) -> np.ndarray:
@@ -91,8 +75,6 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
         for env in _envs(frame)
     ]
     claims.append(all_of("DBRM reaches a lower L_D(f;f) than Q-learning", parts, "on every environment"))
-    from sb3_dbrm.reports.factors import diagnostics_table
-
     text = final_table(frame) + "\nDiagnostics of the final models (defined in the factor study's section):\n\n"
     text += diagnostics_table(frame, ("env", "algo"))
     return Section("On-policy (Fig. 4.1)", "fig4_1_onpolicy.png", text, claims)
