@@ -241,7 +241,7 @@ class Reproduction:
 
         start = time.perf_counter()
         rows = []
-        for run in frame.drop_duplicates("run_id").itertuples():
+        for run in frame.drop_duplicates(["sweep", "run_id"]).itertuples():
             model = ALGORITHMS[run.algo].load(self.root / run.sweep / run.run_id / "model.zip", device="cpu")
             rows.append({"run_id": run.run_id, **measure_bias(model, run.env, run.noise_level, seed=int(run.seed))})
         self.seconds["bias"] = time.perf_counter() - start

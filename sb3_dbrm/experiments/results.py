@@ -10,6 +10,9 @@ TensorBoard since the previous evaluation (empty at the first, before any traini
 in each run's last row only, diagnostics of the final model (:mod:`sb3_dbrm.common.diagnostics`):
 ``action_gap`` (mean over the replay buffer, online runs), ``q0`` and ``mc0`` (mean max_a Q(s0, a) and
 discounted return of 10 ε = 0.02 episodes). TensorBoard logs are read with tbparse.
+
+A run is identified by ``sweep`` and ``run_id`` together (``run_id`` is unique within a sweep only): group by
+both (:data:`sb3_dbrm.reports.sections.RUN_KEY`) in a table that holds several sweeps.
 """
 
 import io

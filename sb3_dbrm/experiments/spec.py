@@ -159,7 +159,12 @@ class RunConfig:
 
     @property
     def run_id(self) -> str:
-        """Folder name, readable: algorithm, env, noise level, seed and the extra grid keys."""
+        """
+        Folder name in the sweep's folder, readable: algorithm, env, noise level, seed and the extra grid keys.
+
+        Unique within a sweep, not across sweeps (the on-policy and the offline sweeps both have a
+        ``dbrm_Acrobot-v1_noise0.0_seed0``): a run is ``(sweep, run_id)``, the path of its folder.
+        """
         parts = [self.algo, self.env_id, f"noise{self.noise_level!r}", f"seed{self.seed}"]
         parts += [f"{key}{value}" for key, value in self.extra.items()]
         return _safe("_".join(parts))

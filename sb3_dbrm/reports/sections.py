@@ -1,6 +1,10 @@
 """
-What the report's sections share: the :class:`Section` itself, a run's final evaluation, and the
+What the report's sections share: the :class:`Section` itself, the key of a run, its final evaluation, and the
 diagnostics table of the final models (the on-policy section and the factor study both show it).
+
+A run is identified by its sweep and its ``run_id`` together (:data:`RUN_KEY`), the path of its folder under the
+output root: the same ``run_id`` names runs of different sweeps (``dbrm_Acrobot-v1_noise0.0_seed0`` is a run of
+``onpolicy``, of ``offline`` and of ``factors_timeouts``).
 """
 
 from dataclasses import dataclass, field
@@ -11,6 +15,8 @@ import pandas as pd
 from sb3_dbrm.reports.claims import Verdict
 from sb3_dbrm.reports.stats import mean_ci
 
+# the columns that identify one run in the tidy results: its sweep's folder and its own folder in it
+RUN_KEY = ("sweep", "run_id")
 DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
 
 
@@ -31,9 +37,26 @@ class Section:
     claims: list[Verdict] = field(default_factory=list)
 
 
+def run_key(frame: pd.DataFrame) -> list[str]:
+    """
+    The columns of :data:`RUN_KEY` that ``frame`` has (a frame of one sweep may lack ``sweep``).
+
+    :param frame: tidy results
+    :return: the key's columns, in order
+    """
+    return [column for column in RUN_KEY if column in frame.columns]
+
+
 def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
-    """The last evaluation of each run (one row per run)."""
-    last = frame.groupby("run_id")["timestep"].transform("max")
+    """
+    The last evaluation of each run (one row per run, runs told apart by :data:`RUN_KEY`).
+
+    :param frame: tidy results (one row per run and evaluation)
+    :return: the rows at each run's largest ``timestep``
+    """
+    if frame.empty:
+        return frame
+    last = frame.groupby(run_key(frame), dropna=False)["timestep"].transform("max")
     return frame[frame["timestep"] == last]
 
 
@@ -45,8 +68,8 @@ def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "varian
     :param by: the grouping columns
     :return: the table
     """
-    last = frame.groupby("run_id")["timestep"].transform("max")
-    rows = frame[frame["timestep"] == last].reindex(columns=[*frame.columns, *DIAGNOSTICS.difference(frame.columns)])
+    rows = final_rows(frame)
+    rows = rows.reindex(columns=[*frame.columns, *DIAGNOSTICS.difference(frame.columns)])
     lines = [
         "| "
         + " | ".join(by)
