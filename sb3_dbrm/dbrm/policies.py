@@ -1,15 +1,16 @@
-"""DBRM policies: DQN's Q-network and optimizer, without a target network."""
+"""DBRM policies: DQN's Q-network (and its Q-head options) and optimizer, without a target network."""
 
 from typing import Any
 
 import torch as th
 from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
-from stable_baselines3.dqn.policies import DQNPolicy
 from torch import nn
 
+from sb3_dbrm.common.heads import QHeadPolicy
 
-class DBRMPolicy(DQNPolicy):
+
+class DBRMPolicy(QHeadPolicy):
     """
     Q-network policy for DBRM: the same network and optimizer as DQN's policy, and no target network.
 
@@ -18,7 +19,9 @@ class DBRMPolicy(DQNPolicy):
     Defaults follow the thesis (Section 4.1.2): two hidden layers of 64 units with tanh, Adam.
     Adam runs its fused implementation unless ``optimizer_kwargs`` are given: the same update rule,
     computed in one kernel instead of several per parameter, which matters for networks this small.
-    Takes the same arguments as :class:`stable_baselines3.dqn.policies.DQNPolicy`.
+    The Q-head options of :class:`~sb3_dbrm.common.heads.QHeadPolicy` apply (``dueling``, ``head_net_arch``,
+    ``head_activation_fn``, ``head_init``; off by default): ``policy_kwargs=dict(dueling=True)``.
+    Takes the same arguments as :class:`~sb3_dbrm.common.heads.QHeadPolicy`.
     """
 
     def __init__(
