@@ -186,7 +186,8 @@ class Reproduction:
             self.seconds[experiment] = time.perf_counter() - start
             self.descriptions[experiment] = _describe_spec(spec, spec.raw) + f"; {report.n_skipped} runs reused"
             self.run_seconds[experiment] = _run_seconds(spec, self.root)
-            self.frames[experiment] = collect_results(self.root / spec.name)
+            # only this profile's runs: the folder may hold others' (a quick report written where thesis runs are)
+            self.frames[experiment] = collect_results(self.root / spec.name, [run.run_id for run in spec.runs])
         return self.frames[experiment]
 
     def model_path(self, experiment: str, run_id: str) -> Path:

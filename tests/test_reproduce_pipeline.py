@@ -1,0 +1,59 @@
+"""
+The reproduction around its sweeps, on run folders written here as the sweep runner leaves them (no training):
+which runs a report reads, what it says of unfinished sweeps, the settings it states, the plan it prints.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sb3_dbrm.common.evaluation import MonteCarloEvaluation
+from sb3_dbrm.experiments.reproduce import Reproduction, profile_spec, reproduce
+from sb3_dbrm.experiments.results import tidy_rows, write_csv
+from sb3_dbrm.experiments.runs import run_folder
+from sb3_dbrm.experiments.spec import RunConfig
+from sb3_dbrm.experiments.storage import CONFIG_FILE, DONE_FILE, atomic_write_json
+
+
+def finish(run: RunConfig, root: Path, final: float = 100.0) -> None:
+    """
+    Write the folder of a finished run as the sweep runner leaves it, with made-up evaluations and losses.
+
+    :param run: the run
+    :param root: the output root (``OUT/runs``)
+    :param final: the return of its last evaluation (rising linearly to it; the seed added)
+    """
+    folder = run_folder(root, run)
+    steps = np.linspace(0, run.n_timesteps, run.n_evals).astype(int)
+    evaluations = []
+    for step in steps:
+        mean = final * step / run.n_timesteps + run.seed
+        returns = np.full(run.eval_episodes, mean)
+        evaluations.append((int(step), MonteCarloEvaluation(returns, np.full(run.eval_episodes, 100), mean, mean, mean)))
+    scalars = pd.DataFrame(
+        [(step, tag, 1.0 / (1 + step)) for step in steps[1:] for tag in ("train/loss", "train/bellman_residual")],
+        columns=["step", "tag", "value"],
+    )
+    terminations = [int(step) for step in steps[1:]] if run.mode == "online" else None
+    rows = tidy_rows(run, evaluations, scalars, terminations, {"action_gap": 0.1, "q0": -50.0, "mc0": -40.0})
+    write_csv(rows, folder / "results.csv")
+    atomic_write_json(folder / CONFIG_FILE, run.to_dict())
+    atomic_write_json(folder / DONE_FILE, {"summary": {}, "seconds": 2.0})
+
+
+def test_the_report_reads_only_the_runs_of_its_profile(tmp_path):
+    # a smoke report written into a folder that also holds a finished seed-9 on-policy run of the thesis profile
+    root = tmp_path / "runs"
+    for run in profile_spec("onpolicy", "smoke").runs:
+        finish(run, root)
+    thesis = profile_spec("onpolicy", "thesis").runs
+    stranger = next(run for run in thesis if (run.algo, run.env_id, run.seed) == ("dbrm", "CartPole-v1", 9))
+    finish(stranger, root, final=-1_000.0)
+    assert run_folder(root, stranger).exists()
+    job = Reproduction(tmp_path, "smoke", workers=1)
+    assert set(job.sweep("onpolicy")["seed"]) == {0, 1}
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1)
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert set(results["seed"]) == {0, 1} and len(results) == 2 * 3 * 2 * 3  # algos x envs x seeds x evaluations
+    assert "| CartPole-v1 | dbrm | 2 |" in (tmp_path / "REPORT.md").read_text()
