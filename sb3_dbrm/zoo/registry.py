@@ -7,6 +7,7 @@ from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_dbrm.dbrm import DBRM
+from sb3_dbrm.double_dqn import DoubleDQN
 from sb3_dbrm.pnorm_dbrm import PNormDBRM
 from sb3_dbrm.zoo.samplers import convert_dbrm_params, sample_dbrm_params, sample_pnorm_dbrm_params
 
@@ -18,13 +19,19 @@ ZOO_ALGOS: dict[str, type[BaseAlgorithm]] = {
     "dbrm": DBRM,
     "pnorm_dbrm": PNormDBRM,
 }
+# rl-zoo3 name -> algorithm with no hyperparameter file here: it takes DQN's (-conf "$(sb3-dbrm-zoo hyperparams-path dqn)")
+EXTRA_ALGOS: dict[str, type[BaseAlgorithm]] = {"double_dqn": DoubleDQN}
 
 
 def register_algos() -> None:
-    """Add DBRM and PNormDBRM to rl-zoo3's algorithms, search spaces and trial-parameter converters."""
+    """Add DBRM, PNormDBRM and DoubleDQN to rl-zoo3's algorithms, search spaces and trial-parameter converters."""
     ALGOS.update(ZOO_ALGOS)
+    ALGOS.update(EXTRA_ALGOS)
     HYPERPARAMS_SAMPLER.update({"dbrm": sample_dbrm_params, "pnorm_dbrm": sample_pnorm_dbrm_params})
     HYPERPARAMS_CONVERTER.update({"dbrm": convert_dbrm_params, "pnorm_dbrm": convert_dbrm_params})
+    # Double DQN searches DQN's space
+    HYPERPARAMS_SAMPLER["double_dqn"] = HYPERPARAMS_SAMPLER["dqn"]
+    HYPERPARAMS_CONVERTER["double_dqn"] = HYPERPARAMS_CONVERTER["dqn"]
 
 
 def hyperparams_path(algo: str) -> Path:
