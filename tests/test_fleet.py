@@ -110,6 +110,46 @@ def test_updates_equal_sb3_train(case: str) -> None:
     assert 0 < len(clipped) < fleet.n_members, "the test must clip some members and not others"
 
 
+@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_hand_written_gradient_equals_autograds(case: str, activation: str) -> None:
+    """The fleet's gradient by hand (sb3_dbrm.fleet.backprop) equals autograd's on the same weights and batch."""
+    activation_fn = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}[activation]
+    policy_kwargs = dict(net_arch=[64, 64], activation_fn=activation_fn)
+    kwargs = dict(seeds=[0, 1] if "vary" in CASES[case] else [0, 1, 2], policy_kwargs=policy_kwargs)
+    by_hand, by_autograd = make_fleet(case, **kwargs), make_fleet(case, backprop=False, **kwargs)
+    assert by_hand._backprop is not None and by_autograd._backprop is None
+    if by_hand.q_target is not None:
+        # the same target network in both, one that differs from the online network
+        for fleet in (by_hand, by_autograd):
+            generator = th.Generator().manual_seed(1)
+            with th.no_grad():
+                for param in fleet.q_target.stacked_parameters():
+                    param.add_(0.05 * th.randn(param.shape, generator=generator))
+    for step in range(3):
+        batch = random_batch(by_hand, step, reward_scales=[0.01, 1.0, 30.0])
+        hand_losses, hand_delta, hand_q = by_hand._backprop_losses(batch)
+        losses, delta, current_q = by_autograd.member_losses(batch)
+        grads = th.autograd.grad(losses.sum(), by_autograd.q_net.stacked_parameters())
+        th.testing.assert_close(hand_losses, losses.detach(), rtol=1e-6, atol=1e-7)
+        th.testing.assert_close(hand_delta, delta.detach(), rtol=1e-6, atol=1e-7)
+        th.testing.assert_close(hand_q, current_q.detach(), rtol=1e-6, atol=1e-7)
+        for param, grad in zip(by_hand.q_net.stacked_parameters(), grads, strict=True):
+            assert grad.abs().max() > 0
+            th.testing.assert_close(param.grad, grad, rtol=1e-5, atol=1e-7)
+        # and the whole update leaves both fleets with the same weights
+        by_hand.update(batch)
+        by_autograd.update(batch)
+        for mine, theirs in zip(by_hand.q_net.stacked_parameters(), by_autograd.q_net.stacked_parameters(), strict=True):
+            th.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+
+
+def test_unsupported_activation_falls_back_to_autograd() -> None:
+    fleet = make_fleet("dbrm", seeds=[0], policy_kwargs=dict(activation_fn=th.nn.ELU))
+    assert fleet._backprop is None
+    fleet.update(random_batch(fleet, 0, reward_scales=[1.0]))
+
+
 def test_stacked_adam_is_k_independent_adams() -> None:
     """A member's trajectory does not depend on the other members of its fleet."""
     alone = make_fleet("dbrm", seeds=[5], vary={"residual_weight": [0.5]})

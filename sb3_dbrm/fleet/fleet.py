@@ -30,6 +30,8 @@ from sb3_dbrm.common.losses import huber_loss, power_mean_loss, squared_loss
 from sb3_dbrm.common.residuals import bellman_residuals
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.dbrm import DBRM
+from sb3_dbrm.fleet.backprop import StackedBackprop
+from sb3_dbrm.fleet.backprop import supports as supports_backprop
 from sb3_dbrm.fleet.buffers import FleetBatch, FleetReplayBuffer, MemberStreams
 from sb3_dbrm.fleet.envs import make_fleet_env
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
@@ -104,6 +106,8 @@ class Fleet:
     :param noise_level: action noise of every member (unless varied)
     :param names: one name per member (TensorBoard folders, saved files); default ``member000``, ...
     :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param backprop: compute the gradient by hand (:mod:`sb3_dbrm.fleet.backprop`) where the architecture
+        allows (tanh or ReLU MLPs): the same gradient as autograd, which ``False`` uses, with less overhead
     :param hyperparams: the SB3 class's keyword arguments
     """
 
@@ -116,8 +120,10 @@ class Fleet:
         noise_level: float = 0.0,
         names: Sequence[str] | None = None,
         device: th.device | str = "auto",
+        backprop: bool = True,
         **hyperparams: Any,
     ) -> None:
+        self.backprop = bool(backprop)
         if algo not in ALGORITHMS:
             raise ValueError(f"`algo` must be one of {tuple(ALGORITHMS)} (got {algo!r})")
         if not isinstance(env, str):
@@ -240,6 +246,7 @@ class Fleet:
         # per-transition forms of the varied keys, made once rather than at every update
         if isinstance(self.residual_weight, th.Tensor):
             self._beta_rows = self.residual_weight.repeat_interleave(self.batch_size).unsqueeze(1)
+            self._beta_members = self.residual_weight.view(-1, 1, 1)
         if isinstance(self.p, th.Tensor):
             self._p_is_two = self.p.squeeze(1) == 2.0
 
@@ -262,6 +269,9 @@ class Fleet:
             self.q_target.requires_grad_(False)
             self.q_target.copy_from(self.q_net)
         self._parameters = self.q_net.stacked_parameters()
+        # the gradient by hand where the architecture allows (the same numbers as autograd, with less overhead)
+        self._backprop = StackedBackprop(self.q_net) if self.backprop and supports_backprop(self.q_net) else None
+        self._grad_q: th.Tensor | None = None
         self.optimizer = StackedAdam(self._parameters, self.learning_rates, self.adam_betas, self.adam_eps)
         self.streams = MemberStreams(
             self.seeds, self.batch_size, int(self.action_space.n), int(self.action_space.start), self.device
@@ -314,15 +324,60 @@ class Fleet:
         # δ = f(s,a) - r - γ max_a' f(s',a'): the one definition, shared with the SB3 classes
         delta = bellman_residuals(current_q.view(k * b, 1), next_q_values.reshape(k * b, -1), flat, self.gamma, beta)
         delta = delta.view(k, b)
+        return self._objective(delta), delta, current_q
+
+    def _objective(self, delta: th.Tensor) -> th.Tensor:
+        """Each member's loss from its residuals δ (K, B), as its SB3 class's ``train()`` computes it."""
         if self.loss == "huber":
-            losses = huber_loss(delta)
-        elif isinstance(self.p, th.Tensor):
-            losses = th.where(self._p_is_two, squared_loss(delta), power_mean_loss(delta, self.p))
-        elif self.algo == "pnorm_dbrm" and self.p != 2.0:
-            losses = power_mean_loss(delta, self.p)
+            return huber_loss(delta)
+        if isinstance(self.p, th.Tensor):
+            return th.where(self._p_is_two, squared_loss(delta), power_mean_loss(delta, self.p))
+        if self.algo == "pnorm_dbrm" and self.p != 2.0:
+            return power_mean_loss(delta, self.p)
+        return squared_loss(delta)
+
+    def _backprop_losses(self, batch: FleetBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        :meth:`member_losses` and its backward pass by hand (:mod:`sb3_dbrm.fleet.backprop`): the same gradient.
+
+        δ's value is computed as :func:`bellman_residuals` computes it; d loss / d δ comes from autograd on the
+        (K, B) residuals; d δ / d Q is 1 at (s, a) and -γ (1 - done) β at (s', argmax) (the index ``max``'s own
+        backward routes to).
+        """
+        assert self._backprop is not None
+        k, b = batch.actions.shape[:2]
+        two_sided = self.q_target is None  # DBRM: Q(s, ·) and Q(s', ·) of the online network in one pass
+        inputs = self._backprop.inputs(2 * b if two_sided else b, batch.observations)
+        inputs[:, :b].copy_(batch.observations)
+        if two_sided:
+            inputs[:, b:].copy_(batch.next_observations)
+        q_all = self._backprop.forward()
+        q_values = q_all[:, :b]
+        if two_sided:
+            next_max, next_argmax = q_all[:, b:].max(dim=2, keepdim=True)
         else:
-            losses = squared_loss(delta)
-        return losses, delta, current_q
+            with th.no_grad():
+                assert self.q_target is not None
+                next_max = self.q_target(batch.next_observations).max(dim=2, keepdim=True).values
+        current_q = q_values.gather(2, batch.actions)
+        bootstrap = (1 - batch.dones) * self.gamma
+        delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
+        leaf = delta.detach().requires_grad_()
+        losses = self._objective(leaf)
+        (grad_delta,) = th.autograd.grad(losses.sum(), leaf)
+        grad_q = self._grad_q
+        if grad_q is None or grad_q.shape != q_all.shape:
+            grad_q = self._grad_q = th.zeros_like(q_all)
+        else:
+            grad_q.zero_()
+        grad_delta = grad_delta.unsqueeze(2)
+        grad_q[:, :b].scatter_(2, batch.actions, grad_delta)
+        if two_sided:
+            beta = self._beta_members if isinstance(self.residual_weight, th.Tensor) else self.residual_weight
+            weight = bootstrap if isinstance(beta, float) and beta == 1.0 else bootstrap * beta
+            grad_q[:, b:].scatter_(2, next_argmax, -(grad_delta * weight))
+        self._backprop.backward(grad_q)
+        return losses.detach(), delta, current_q
 
     def update(self, batch: FleetBatch) -> None:
         """
@@ -330,11 +385,14 @@ class Fleet:
 
         :param batch: one minibatch per member
         """
-        losses, delta, current_q = self.member_losses(batch)
-        for param in self._parameters:
-            param.grad = None
-        # the members' parameters are disjoint: the gradient of the sum is each member's own gradient
-        losses.sum().backward()
+        if self._backprop is not None:
+            losses, delta, current_q = self._backprop_losses(batch)
+        else:
+            losses, delta, current_q = self.member_losses(batch)
+            for param in self._parameters:
+                param.grad = None
+            # the members' parameters are disjoint: the gradient of the sum is each member's own gradient
+            losses.sum().backward()
         clip_member_grad_norms([param.grad for param in self._parameters], self.max_grad_norm)  # type: ignore[misc]
         self.optimizer.step()
         self.n_updates += 1

@@ -226,6 +226,8 @@ def clip_member_grad_norms(grads: list[th.Tensor], max_norm: float) -> th.Tensor
     per_tensor = th.stack([th.linalg.vector_norm(grad, dim=tuple(range(1, grad.dim()))) for grad in grads])
     norms = th.linalg.vector_norm(per_tensor, dim=0)
     coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
+    if coef.device.type == "cpu" and bool((coef == 1.0).all()):
+        return norms  # multiplying by 1 changes nothing: skip a pass over every gradient
     for grad in grads:
         grad.mul_(coef.view(-1, *([1] * (grad.dim() - 1))))
     return norms
