@@ -57,3 +57,22 @@ def test_the_report_reads_only_the_runs_of_its_profile(tmp_path):
     results = pd.read_csv(tmp_path / "results.csv")
     assert set(results["seed"]) == {0, 1} and len(results) == 2 * 3 * 2 * 3  # algos x envs x seeds x evaluations
     assert "| CartPole-v1 | dbrm | 2 |" in (tmp_path / "REPORT.md").read_text()
+
+
+def test_the_report_states_the_evaluation_settings_of_the_specs_that_ran(tmp_path):
+    for run in profile_spec("onpolicy", "smoke").runs:  # 3 evaluations of 3 episodes each
+        finish(run, tmp_path / "runs")
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1)
+    header = (tmp_path / "REPORT.md").read_text().split("## Claims", 1)[0]
+    assert "Evaluation: 3 episodes\nat ε = 0.02, undiscounted, capped at 1 000 steps, 3 times per run" in header
+    assert "a window of 1/2 of the run" in header and "95% bootstrap CI (1 000 resamples" in header
+    assert "100 episodes" not in header and "11 times" not in header
+
+
+def test_the_chain_section_states_the_updates_and_learning_rate_it_ran(tmp_path):
+    job = Reproduction(tmp_path, "smoke", workers=1)
+    job.chain_updates, job.chain_lr = 7, 0.1
+    section = job.section("chain")
+    assert job.descriptions["chain"] == "tabular, 7 full-batch updates, learning rate 0.1, γ 0.9"
+    assert section.markdown.startswith("Non-exploratory (R-only) data; tabular, 7 full-batch updates, learning rate 0.1")
+    assert "\n| 7 | " in section.markdown  # the tables' last row is update 7

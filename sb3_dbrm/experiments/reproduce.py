@@ -8,10 +8,12 @@ then the figures (PNG), the tables and the verdict of each claim go to ``DIR/REP
 """
 
 import argparse
+import inspect
 import json
 import os
 import sys
 import time
+from collections.abc import Iterable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -20,11 +22,13 @@ import pandas as pd
 import yaml
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
+from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
 from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
-from sb3_dbrm.experiments.spec import ALGORITHMS, SpecError, SweepSpec, parse_spec
+from sb3_dbrm.experiments.spec import ALGORITHMS, RunConfig, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
+from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
 SPEC_FILES = {
@@ -46,6 +50,10 @@ NEEDS = {
     "factors": ("onpolicy", "factors", "timeouts"),
 }
 FACTOR_SEEDS = [0, 1]
+# The analyses beside the sweeps, as the report states them
+CHAIN_UPDATES = 60  # full-batch updates of the chain MDP's tables (thesis Fig. 4.4)
+DRIFT_ENV, DRIFT_RESTARTS, DRIFT_HORIZON = "Acrobot-v1", 20, 200  # thesis Fig. B.2: trajectories cut at 200 steps
+BIAS_STATES = 100  # states per final model at which the determinism check measures the bias term
 
 QUICK_SEEDS = [0, 1, 2]
 # Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped: 10 seeds,
@@ -140,6 +148,51 @@ def _describe_spec(spec: SweepSpec, raw: dict[str, Any]) -> str:
     return text
 
 
+def hyperparameter(run: RunConfig, key: str) -> Any:
+    """
+    A run's hyperparameter: the spec's value, else the default of its algorithm's constructor.
+
+    :param run: the run
+    :param key: the constructor's keyword
+    :return: the value
+    """
+    if key in run.hyperparams:
+        return run.hyperparams[key]
+    return inspect.signature(ALGORITHMS[run.algo]).parameters[key].default
+
+
+def _choices(values: Iterable[Any]) -> str:
+    """The distinct values, in order, as text: ``100`` or ``3 or 100``."""
+    return " or ".join(dict.fromkeys(str(value) for value in values))
+
+
+def _steps(value: int) -> str:
+    return f"{value:,}".replace(",", " ")
+
+
+def settings_text(specs: Iterable[SweepSpec]) -> str:
+    """
+    The report's sentences on how runs were evaluated and their losses averaged, from the specs that ran.
+
+    :param specs: the sweeps reported
+    :return: the sentences (empty without runs)
+    """
+    runs = [run for spec in specs for run in spec.runs]
+    if not runs:
+        return ""
+    windows = _choices(f"1/{run.n_evals - 1}" if run.n_evals > 2 else "all" for run in runs)
+    caps = _choices(
+        "uncapped" if run.eval_max_episode_steps is None else f"capped at {_steps(run.eval_max_episode_steps)} steps"
+        for run in runs
+    )
+    return (
+        "losses are the means of the logged `train/loss` and `train/bellman_residual` between consecutive evaluations\n"
+        f"(a window of {windows} of the run, where the thesis smoothed over 6 250 updates). Evaluation: "
+        f"{_choices(run.eval_episodes for run in runs)} episodes\nat ε = {_choices(f'{run.eval_epsilon:g}' for run in runs)}, "
+        f"undiscounted, {caps}, {_choices(run.n_evals for run in runs)} times per run (see the specs)."
+    )
+
+
 def _run_seconds(spec: SweepSpec, root: Path) -> float:
     """Wall-clock seconds of every run and dataset of a sweep, as recorded when each finished."""
     folders = {run_folder(root, run) for run in spec.runs}
@@ -174,11 +227,13 @@ class Reproduction:
         self.descriptions: dict[str, str] = {}
         self.seconds: dict[str, float] = {}
         self.run_seconds: dict[str, float] = {}
+        self.specs: dict[str, SweepSpec] = {}
+        self.chain_updates, self.chain_lr = CHAIN_UPDATES, CHAIN_LEARNING_RATE
 
     def sweep(self, experiment: str) -> pd.DataFrame:
         """Run (or resume) an experiment's sweep and return its tidy results."""
         if experiment not in self.frames:
-            spec = profile_spec(experiment, self.profile)
+            spec = self.specs[experiment] = profile_spec(experiment, self.profile)
             start = time.perf_counter()
             report = run_sweep(spec, self.root, self.workers, self.executor, self.address, engine=self.engine)
             if report.failed:
@@ -204,23 +259,28 @@ class Reproduction:
         if experiment == "noise":
             return self.noise()
         if experiment == "offline":
-            return thesis.offline_section(self.sweep("offline"), self.sweep("onpolicy"), self.out)
+            frame = self.sweep("offline")
+            dataset = self.specs["offline"].runs[0].dataset
+            collector = ALGORITHMS[dataset.algo].__name__ if dataset is not None else "DQN"
+            return thesis.offline_section(frame, self.sweep("onpolicy"), self.out, collector)
         if experiment == "pnorm":
             return thesis.pnorm_section(self.sweep("pnorm"), self.out)
         if experiment == "drift":
-            return thesis.drift_section(self.drift(), self.out)
+            return thesis.drift_section(self.drift(), self.out, DRIFT_ENV)
         if experiment == "factors":
             from sb3_dbrm.reports.factors import factors_section
 
             onpolicy, *factors = (self.sweep(name) for name in NEEDS["factors"])
-            return factors_section(onpolicy, factors, self.out)
+            gamma = hyperparameter(self.specs["factors"].runs[0], "gamma")
+            return factors_section(onpolicy, factors, self.out, gamma)
         assert experiment == "chain"
         start = time.perf_counter()
-        result = run_chain()
+        result = run_chain(self.chain_updates, self.chain_lr)
         chain_figure(result, self.out / "fig4_4_chain.png")
-        section = Section("Chain MDP (Fig. 4.4)", "fig4_4_chain.png", chain_tables_markdown(result), [chain_verdict(result)])
+        text = f"Non-exploratory (R-only) data; {result.describe()}.\n\n" + chain_tables_markdown(result)
+        section = Section("Chain MDP (Fig. 4.4)", "fig4_4_chain.png", text, [chain_verdict(result)])
         self.seconds["chain"] = time.perf_counter() - start
-        self.descriptions["chain"] = "tabular, 60 full-batch updates, learning rate 0.25"
+        self.descriptions["chain"] = result.describe()
         return section
 
     def noise(self):  # -> reports.sections.Section
@@ -238,19 +298,22 @@ class Reproduction:
 
     def bias_terms(self, frame: pd.DataFrame) -> pd.DataFrame:
         """The bias term and ε_dtmn of every run's final model on its env (``run_id``, ``bias_term``, ``epsilon_dtmn``)."""
+        from sb3_dbrm.determinism import check
         from sb3_dbrm.reports.double_sampling import measure_bias
 
         start = time.perf_counter()
         rows = []
         for run in frame.drop_duplicates(["sweep", "run_id"]).itertuples():
             model = ALGORITHMS[run.algo].load(self.root / run.sweep / run.run_id / "model.zip", device="cpu")
-            rows.append({"run_id": run.run_id, **measure_bias(model, run.env, run.noise_level, seed=int(run.seed))})
+            bias = measure_bias(model, run.env, run.noise_level, seed=int(run.seed), n_states=BIAS_STATES)
+            rows.append({"run_id": run.run_id, **bias})
         self.seconds["bias"] = time.perf_counter() - start
-        self.descriptions["bias"] = f"bias term of {len(rows)} final models, 100 states x 10 clones each"
+        clones = inspect.signature(check).parameters["n_repeats"].default  # measure_bias keeps check's default
+        self.descriptions["bias"] = f"bias term of {len(rows)} final models, {BIAS_STATES} states x {clones} clones each"
         return pd.DataFrame(rows, columns=["run_id", "bias_term", "epsilon_dtmn"])
 
     def drift(self) -> pd.DataFrame:
-        """Residuals (a)-(d) for each seed's trained on-policy and off-policy DBRM agents on Acrobot-v1."""
+        """Residuals (a)-(d) for each seed's trained on-policy and off-policy DBRM agents on :data:`DRIFT_ENV`."""
         from sb3_dbrm import DBRM
         from sb3_dbrm.reports.drift import residual_drift
 
@@ -258,17 +321,18 @@ class Reproduction:
         online, offline = (self.sweep(name) for name in NEEDS["drift"])
         runs = {}
         for name, frame in (("onpolicy", online), ("offline", offline)):
-            rows = frame[(frame["env"] == "Acrobot-v1") & (frame["algo"] == "dbrm")]
+            rows = frame[(frame["env"] == DRIFT_ENV) & (frame["algo"] == "dbrm")]
             runs[name] = dict(zip(rows["seed"], rows["run_id"], strict=True))
         frames = []
         for seed in sorted(set(runs["onpolicy"]) & set(runs["offline"])):
             q_on = DBRM.load(self.model_path("onpolicy", runs["onpolicy"][seed]), device="cpu")
             q_off = DBRM.load(self.model_path("offline", runs["offline"][seed]), device="cpu")
-            frames.append(
-                residual_drift(q_on, q_off, "Acrobot-v1", n_restarts=20, horizon=200, seed=1000 * seed).assign(seed=seed)
-            )
+            drift = residual_drift(q_on, q_off, DRIFT_ENV, DRIFT_RESTARTS, DRIFT_HORIZON, seed=1000 * seed)
+            frames.append(drift.assign(seed=seed))
         self.seconds["drift"] = time.perf_counter() - start
-        self.descriptions["drift"] = f"{len(frames)} seeds x 20 restarts, trajectories cut at 200 steps"
+        self.descriptions["drift"] = (
+            f"{DRIFT_ENV}, {len(frames)} seeds x {DRIFT_RESTARTS} restarts, trajectories cut at {DRIFT_HORIZON} steps"
+        )
         return pd.concat(frames, ignore_index=True)
 
 
@@ -308,10 +372,9 @@ def reproduce(
         "",
         f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}"
         f" --workers {workers} --engine {engine}` in {total / 60:.1f} minutes ({os.cpu_count()} CPUs).",
-        "Every figure shows the mean over seeds with its 95% bootstrap CI (1 000 resamples, scipy.stats.bootstrap);",
-        "losses are the means of the logged `train/loss` and `train/bellman_residual` between consecutive evaluations",
-        "(a window of a tenth of the run, where the thesis smoothed over 6 250 updates). Evaluation: 100 episodes",
-        "(or the profile's number) at ε = 0.02, undiscounted, capped at 1 000 steps, 11 times per run (see the specs).",
+        f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({_steps(N_RESAMPLES)} resamples,"
+        " scipy.stats.bootstrap)" + (";" if job.specs else "."),
+        *settings_text(job.specs.values()).splitlines(),
         "",
         "Minutes: this invocation's wall clock, and the sum over the experiment's runs and datasets of each one's",
         "own wall clock when it ran (runs finished by an earlier invocation are reused, not redone).",

@@ -26,10 +26,28 @@ ACTION_NAMES = ("L", "R")
 
 @dataclass(frozen=True)
 class ChainResult:
-    """The tables of both methods after each update, and the true Q*."""
+    """
+    The tables of both methods after each update, the true Q*, and the settings that made them.
 
-    tables: dict[str, np.ndarray]  # method -> (n_iters + 1, n_states, 2)
+    :param tables: method -> its table after each update, shape ``(n_iters + 1, n_states, 2)``
+    :param true_q: Q* of the chain
+    :param lr: the updates' learning rate
+    :param gamma: the discount factor
+    """
+
+    tables: dict[str, np.ndarray]
     true_q: np.ndarray
+    lr: float = LEARNING_RATE
+    gamma: float = GAMMA
+
+    @property
+    def n_iters(self) -> int:
+        """The full-batch updates made."""
+        return self.tables["dbrm"].shape[0] - 1
+
+    def describe(self) -> str:
+        """The settings, as the report states them."""
+        return f"tabular, {self.n_iters} full-batch updates, learning rate {self.lr:g}, γ {self.gamma:g}"
 
     def greedy(self, method: str, iteration: int = -1) -> str:
         """The greedy policy of a table as a string of actions, one letter per state."""
@@ -51,7 +69,7 @@ def run_chain(n_iters: int = 60, lr: float = LEARNING_RATE, gamma: float = GAMMA
     """
     dataset, q0 = non_exploratory_dataset(), initial_q_table()
     tables = {method: tabular_updates(q0, dataset, lr, gamma, n_iters, method=method) for method in METHODS}
-    return ChainResult(tables, true_q_table(gamma))
+    return ChainResult(tables, true_q_table(gamma), lr, gamma)
 
 
 def chain_verdict(result: ChainResult, tolerance: float = 1e-2) -> Verdict:
@@ -75,7 +93,7 @@ def chain_verdict(result: ChainResult, tolerance: float = 1e-2) -> Verdict:
 
 def chain_tables_markdown(result: ChainResult, iterations: tuple[int, ...] = (0, 1, 2, 5, -1)) -> str:
     """The Q-tables of both methods at the given iterations, as Markdown."""
-    n_iters = result.tables["dbrm"].shape[0] - 1
+    n_iters = result.n_iters
     lines = []
     for method, name in METHODS.items():
         lines.append(f"**{name}**\n")
@@ -98,7 +116,7 @@ def chain_figure(result: ChainResult, path: str | os.PathLike, iterations: tuple
     Thesis Fig. 4.4: the Q-table of each method (rows) after successive updates (columns), with the
     greedy action of each state boxed and the dashed maximizer links s, a → s', argmax Q(s', ·).
     """
-    n_iters = result.tables["dbrm"].shape[0] - 1
+    n_iters = result.n_iters
     values = np.concatenate([table[list(iterations)].ravel() for table in result.tables.values()])
     vmax = np.abs(values).max()
     fig, axes = plt.subplots(len(METHODS), len(iterations), figsize=(3.0 * len(iterations), 2.2 * len(METHODS)))
@@ -121,7 +139,7 @@ def chain_figure(result: ChainResult, path: str | os.PathLike, iterations: tuple
             ax.set_yticks([0, 1], ACTION_NAMES)
             label = n_iters if iteration < 0 else iteration
             ax.set_title(f"{name}, update {label}", fontsize=9)
-    fig.suptitle("Chain MDP, R-only data, lr 0.25 (bold: greedy action)")
+    fig.suptitle(f"Chain MDP, R-only data, lr {result.lr:g} (bold: greedy action)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -83,13 +83,14 @@ def factors_figure(frame: pd.DataFrame, path: str | Path) -> None:
     learning_figure(frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title="Factor study (beyond the thesis)")
 
 
-def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Path) -> Section:
+def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Path, gamma: float = 0.99) -> Section:
     """
     The factor study's part of the report: figure ``factors.png``, the diagnostics table, the findings.
 
     :param onpolicy: tidy results of the on-policy sweep
     :param factors: tidy results of the factor sweeps
     :param out: the report's folder
+    :param gamma: the runs' discount factor, for the flat value -1/(1-γ) the text names
     :return: the section
     """
     frame = factor_frame(onpolicy, factors)
@@ -97,9 +98,9 @@ def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Pa
     text = (
         "Beyond the thesis. DBRM (β = 1) is the on-policy experiment's DBRM; the other variants change one thing.\n"
         "*terminated training episodes*: episodes that ended by termination, not the time limit, during training\n"
-        "(the successes: the only transitions that anchor Q below the flat -1/(1-γ) = -100); *q0*: mean max_a Q(s0, a)\n"
-        "of the final model over 10 initial states, *mc0*: the discounted return its ε = 0.02 policy then collects\n"
-        "(a calibrated Q has q0 ≈ mc0); *action gap*: mean over the final replay buffer of the largest minus the\n"
-        "second largest Q(s, a).\n\n" + diagnostics_table(frame)
+        f"(the successes: the only transitions that anchor Q below the flat -1/(1-γ) = {-1 / (1 - gamma):.4g});\n"
+        "*q0*: mean max_a Q(s0, a) of the final model over 10 initial states, *mc0*: the discounted return its\n"
+        "ε = 0.02 policy then collects (a calibrated Q has q0 ≈ mc0); *action gap*: mean over the final replay buffer\n"
+        "of the largest minus the second largest Q(s, a).\n\n" + diagnostics_table(frame)
     )
     return Section("Factor study: why DBRM fails on Acrobot and MountainCar", "factors.png", text, factor_claims(frame))

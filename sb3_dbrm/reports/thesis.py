@@ -89,7 +89,7 @@ def noise_section(frame: pd.DataFrame, out: Path) -> Section:
         hue="noise_level",
         envs=sorted(frame["algo"].unique()),
         rows=LEARNING_ROWS[:1] + LEARNING_ROWS[2:],
-        title="MountainCar-v0 with action noise (Fig. 4.2)",
+        title=f"{', '.join(_envs(frame))} with action noise (Fig. 4.2)",
     )
     levels = sorted(frame["noise_level"].unique())
     low, high = levels[0], levels[-1]
@@ -108,15 +108,23 @@ def noise_section(frame: pd.DataFrame, out: Path) -> Section:
     return Section("Noise sweep (Fig. 4.2)", "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
 
 
-def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Path) -> Section:
-    """Thesis Fig. 4.3: DQN and DBRM trained with no interaction on one DQN-collected dataset per seed."""
+def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Path, collector: str = "DQN") -> Section:
+    """
+    Thesis Fig. 4.3: DQN and DBRM trained with no interaction on one dataset per seed, collected by DQN.
+
+    :param frame: tidy results of the off-policy sweep
+    :param onpolicy: tidy results of the on-policy sweep (``None``: no claims that compare with it)
+    :param out: the report's folder
+    :param collector: the algorithm that collected the datasets, as the figure names it
+    :return: the section
+    """
     learning_figure(
         frame,
         out / "fig4_3_offline.png",
         envs=_envs(frame),
         x="timestep",
         rows=LEARNING_ROWS,
-        title="Off-policy, one DQN dataset per seed (Fig. 4.3; x: gradient steps)",
+        title=f"Off-policy, one {collector} dataset per seed (Fig. 4.3; x: gradient steps)",
     )
     claims = []
     if "Acrobot-v1" in frame["env"].values:
@@ -184,9 +192,16 @@ def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
     return Section("Higher norms (Fig. 4.5, B.1)", "fig4_5_pnorm.png", final_table(frame, ("env", "p")), claims)
 
 
-def drift_section(drift: pd.DataFrame, out: Path) -> Section:
-    """Thesis Fig. B.2: the residuals (a)-(d) along trajectories of the trained on- and off-policy DBRM agents."""
-    residual_drift_figure(drift, out / "figB_2_drift.png", title="Residual drift, Acrobot-v1 (Fig. B.2)")
+def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Section:
+    """
+    Thesis Fig. B.2: the residuals (a)-(d) along trajectories of the trained on- and off-policy DBRM agents.
+
+    :param drift: the residuals, rows of :func:`sb3_dbrm.reports.drift.residual_drift` with a ``seed`` column
+    :param out: the report's folder
+    :param env: the env the agents were trained on, as the figure names it
+    :return: the section
+    """
+    residual_drift_figure(drift, out / "figB_2_drift.png", title=f"Residual drift, {env} (Fig. B.2)")
     per_seed = drift.assign(abs_delta=drift["delta"].abs()).groupby(["seed", "kind"])["abs_delta"].mean().unstack()
     claims = [
         greater(
