@@ -29,9 +29,10 @@ class StackedBackprop:
     Forward and backward passes of K stacked MLPs without autograd.
 
     :param network: the network (its parameters receive the gradients)
+    :param gradients: whether :meth:`backward` will be called (``False``: forward passes only, e.g. a target network)
     """
 
-    def __init__(self, network: StackedQNetwork) -> None:
+    def __init__(self, network: StackedQNetwork, gradients: bool = True) -> None:
         if not supports(network):
             raise ValueError(f"hand-written backprop supports {SUPPORTED_ACTIVATIONS}, not {type(network.activation)}")
         self.network = network
@@ -39,9 +40,10 @@ class StackedBackprop:
         self._rows = -1
         self._inputs: th.Tensor | None = None
         self._outputs: list[th.Tensor] = []
-        with th.no_grad():
-            for param in network.stacked_parameters():
-                param.grad = th.zeros_like(param)
+        if gradients:
+            with th.no_grad():
+                for param in network.stacked_parameters():
+                    param.grad = th.zeros_like(param)
 
     def _allocate(self, rows: int, like: th.Tensor) -> None:
         k = self.network.n_members

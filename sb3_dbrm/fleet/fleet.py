@@ -272,6 +272,9 @@ class Fleet:
         # the gradient by hand where the architecture allows (the same numbers as autograd, with less overhead)
         self._backprop = StackedBackprop(self.q_net) if self.backprop and supports_backprop(self.q_net) else None
         self._grad_q: th.Tensor | None = None
+        self._target_pass = None
+        if self._backprop is not None and self.q_target is not None:
+            self._target_pass = StackedBackprop(self.q_target, gradients=False)
         self.optimizer = StackedAdam(self._parameters, self.learning_rates, self.adam_betas, self.adam_eps)
         self.streams = MemberStreams(
             self.seeds, self.batch_size, int(self.action_space.n), int(self.action_space.start), self.device
@@ -356,9 +359,9 @@ class Fleet:
         if two_sided:
             next_max, next_argmax = q_all[:, b:].max(dim=2, keepdim=True)
         else:
-            with th.no_grad():
-                assert self.q_target is not None
-                next_max = self.q_target(batch.next_observations).max(dim=2, keepdim=True).values
+            assert self._target_pass is not None
+            self._target_pass.inputs(b, batch.next_observations).copy_(batch.next_observations)
+            next_max = self._target_pass.forward().max(dim=2, keepdim=True).values
         current_q = q_values.gather(2, batch.actions)
         bootstrap = (1 - batch.dones) * self.gamma
         delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
