@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
-from sb3_dbrm.experiments.reproduce import Reproduction, profile_spec, reproduce
+from sb3_dbrm.experiments.reproduce import Reproduction, main, profile_spec, reproduce
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.runs import run_folder
 from sb3_dbrm.experiments.spec import RunConfig
@@ -76,3 +76,36 @@ def test_the_chain_section_states_the_updates_and_learning_rate_it_ran(tmp_path)
     assert job.descriptions["chain"] == "tabular, 7 full-batch updates, learning rate 0.1, γ 0.9"
     assert section.markdown.startswith("Non-exploratory (R-only) data; tabular, 7 full-batch updates, learning rate 0.1")
     assert "\n| 7 | " in section.markdown  # the tables' last row is update 7
+
+
+def test_a_partly_finished_sweep_says_how_many_runs_are_done_instead_of_verdicts(tmp_path, capsys):
+    runs = profile_spec("onpolicy", "smoke").runs  # 2 algos x 3 envs x 2 seeds
+    for run in runs[:7]:
+        finish(run, tmp_path / "runs")
+    assert main(["onpolicy", "chain", "--profile", "smoke", "--out", str(tmp_path), "--report-only"]) == 0
+    out = capsys.readouterr().out
+    assert "7 of 12 runs done: On-policy (Fig. 4.1) (no verdicts yet)" in out
+    assert "reproduced: DBRM drifts on the chain MDP" in out and "L_D(f;f)" not in out
+    report = (tmp_path / "REPORT.md").read_text()
+    claims = report.split("## Claims", 1)[1].split("\n## ", 1)[0]
+    assert "| On-policy (Fig. 4.1): its claims | **7 of 12 runs done** | verdicts once every run is done |" in claims
+    assert "Q-learning on CartPole" not in claims and "| DBRM drifts on the chain MDP" in claims
+    section = report.split("## On-policy (Fig. 4.1)\n", 1)[1].split("\n## ", 1)[0]
+    assert section.startswith("\n**7 of 12 runs done**") and "Runs done per sweep: `onpolicy` 7 of 12." in section
+    assert "![" not in section and not (tmp_path / "fig4_1_onpolicy.png").exists()
+    assert "report only, 7 runs done" in report and "--report-only" in report
+    assert "Not in this report: noise, offline, pnorm, drift, factors." in report
+    # the finished runs are in results.csv, and nothing was trained
+    assert len(pd.read_csv(tmp_path / "results.csv")[["sweep", "run_id"]].drop_duplicates()) == 7
+    assert sum(1 for _ in (tmp_path / "runs" / "onpolicy").glob("*/done.json")) == 7
+
+
+def test_an_experiment_of_several_sweeps_counts_the_runs_of_all(tmp_path):
+    for run in profile_spec("onpolicy", "smoke").runs:  # complete: 12 runs
+        finish(run, tmp_path / "runs")
+    for run in profile_spec("factors", "smoke").runs[:1]:  # 1 of 4; the timeouts sweep's 2 runs not started
+        finish(run, tmp_path / "runs")
+    (onpolicy, factors) = reproduce(["onpolicy", "factors"], "smoke", tmp_path, workers=1, train=False)
+    assert onpolicy.progress is None and onpolicy.claims
+    assert factors.progress == "13 of 18 runs done" and not factors.claims and factors.figure is None
+    assert "`onpolicy` 12 of 12, `factors_residual_weight` 1 of 4, `factors_timeouts` 0 of 2" in factors.markdown

@@ -4,7 +4,9 @@ figures and claims from one command.
 
 Each experiment is a sweep of the shipped specs (``sb3_dbrm/experiments/specs``), resized by the profile, run
 with the resumable sweep runner under ``DIR/runs`` (a rerun of the command redoes only what is unfinished);
-then the figures (PNG), the tables and the verdict of each claim go to ``DIR/REPORT.md``.
+then the figures (PNG), the tables and the verdict of each claim go to ``DIR/REPORT.md``. An experiment whose
+runs are not all done (``--report-only`` trains nothing and reports on the runs finished so far) says "N of M runs
+done" instead of verdicts.
 """
 
 import argparse
@@ -26,7 +28,7 @@ from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
 from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import ALGORITHMS, RunConfig, SpecError, SweepSpec, parse_spec
-from sb3_dbrm.experiments.storage import DONE_FILE, read_json
+from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
 
@@ -50,6 +52,18 @@ NEEDS = {
     "factors": ("onpolicy", "factors", "timeouts"),
 }
 FACTOR_SEEDS = [0, 1]
+
+
+def experiment_sweeps(experiment: str) -> list[str]:
+    """
+    The sweeps an experiment's section reads (keys of :data:`SPEC_FILES`), in the order they run.
+
+    :param experiment: one of :data:`EXPERIMENTS`
+    :return: the sweeps (none for the tabular chain MDP)
+    """
+    return list(dict.fromkeys(name for name in (*NEEDS.get(experiment, ()), experiment) if name in SPEC_FILES))
+
+
 # The analyses beside the sweeps, as the report states them
 CHAIN_UPDATES = 60  # full-batch updates of the chain MDP's tables (thesis Fig. 4.4)
 DRIFT_ENV, DRIFT_RESTARTS, DRIFT_HORIZON = "Acrobot-v1", 20, 200  # thesis Fig. B.2: trajectories cut at 200 steps
@@ -194,10 +208,10 @@ def settings_text(specs: Iterable[SweepSpec]) -> str:
 
 
 def _run_seconds(spec: SweepSpec, root: Path) -> float:
-    """Wall-clock seconds of every run and dataset of a sweep, as recorded when each finished."""
+    """Wall-clock seconds of every finished run and dataset of a sweep, as recorded when each finished."""
     folders = {run_folder(root, run) for run in spec.runs}
     folders |= {dataset_folder(root, run.dataset) for run in spec.runs if run.dataset is not None}
-    return sum(read_json(folder / DONE_FILE).get("seconds", 0.0) for folder in folders)
+    return sum(read_json(folder / DONE_FILE).get("seconds", 0.0) for folder in folders if is_done(folder))
 
 
 class Reproduction:
@@ -209,6 +223,8 @@ class Reproduction:
     :param workers: parallel runs
     :param executor: ``process`` or ``ray``
     :param address: Ray cluster address
+    :param engine: ``fleet`` or ``sb3``
+    :param train: run the sweeps' unfinished runs; ``False`` reports on the runs finished so far, training nothing
     """
 
     def __init__(
@@ -219,10 +235,12 @@ class Reproduction:
         executor: str = "process",
         address: str | None = None,
         engine: str = DEFAULT_ENGINE,
+        train: bool = True,
     ):
         self.out, self.profile, self.workers, self.executor, self.address = out, profile, workers, executor, address
-        self.engine = engine
+        self.engine, self.train = engine, train
         self.root = out / "runs"
+        self.done: dict[str, tuple[int, int]] = {}  # sweep -> (finished runs, runs)
         self.frames: dict[str, pd.DataFrame] = {}
         self.descriptions: dict[str, str] = {}
         self.seconds: dict[str, float] = {}
@@ -230,20 +248,47 @@ class Reproduction:
         self.specs: dict[str, SweepSpec] = {}
         self.chain_updates, self.chain_lr = CHAIN_UPDATES, CHAIN_LEARNING_RATE
 
-    def sweep(self, experiment: str) -> pd.DataFrame:
-        """Run (or resume) an experiment's sweep and return its tidy results."""
-        if experiment not in self.frames:
-            spec = self.specs[experiment] = profile_spec(experiment, self.profile)
+    def sweep(self, name: str) -> pd.DataFrame:
+        """
+        Run (or resume) a sweep, unless only reporting, and return the tidy results of its finished runs.
+
+        :param name: a key of :data:`SPEC_FILES`
+        :return: the rows of its finished runs (of this profile's spec only)
+        """
+        if name not in self.frames:
+            spec = self.specs[name] = profile_spec(name, self.profile)
             start = time.perf_counter()
-            report = run_sweep(spec, self.root, self.workers, self.executor, self.address, engine=self.engine)
-            if report.failed:
-                raise RuntimeError(f"{experiment}: {len(report.failed)} runs failed: {report.failed[0].error}")
-            self.seconds[experiment] = time.perf_counter() - start
-            self.descriptions[experiment] = _describe_spec(spec, spec.raw) + f"; {report.n_skipped} runs reused"
-            self.run_seconds[experiment] = _run_seconds(spec, self.root)
+            if self.train:
+                report = run_sweep(spec, self.root, self.workers, self.executor, self.address, engine=self.engine)
+                if report.failed:
+                    raise RuntimeError(f"{name}: {len(report.failed)} runs failed: {report.failed[0].error}")
+            n_done = sum(is_done(run_folder(self.root, run)) for run in spec.runs)
+            self.done[name] = (n_done, len(spec.runs))
+            self.seconds[name] = time.perf_counter() - start
+            reused = f"{report.n_skipped} runs reused" if self.train else f"report only, {n_done} runs done"
+            self.descriptions[name] = _describe_spec(spec, spec.raw) + f"; {reused}"
+            self.run_seconds[name] = _run_seconds(spec, self.root)
             # only this profile's runs: the folder may hold others' (a quick report written where thesis runs are)
-            self.frames[experiment] = collect_results(self.root / spec.name, [run.run_id for run in spec.runs])
-        return self.frames[experiment]
+            self.frames[name] = collect_results(self.root / spec.name, [run.run_id for run in spec.runs])
+        return self.frames[name]
+
+    def incomplete(self, experiment: str):  # -> reports.sections.Section | None
+        """
+        The section of an experiment whose runs are not all done (running its sweeps first), or ``None``.
+
+        :param experiment: one of :data:`EXPERIMENTS`
+        :return: a section saying "N of M runs done", or ``None`` when every run of its sweeps is done
+        """
+        from sb3_dbrm.reports.sections import TITLES, incomplete_section
+
+        names = experiment_sweeps(experiment)
+        for name in names:
+            self.sweep(name)
+        n_done, n_runs = (sum(self.done[name][i] for name in names) for i in (0, 1))
+        if n_done == n_runs:
+            return None
+        detail = ", ".join(f"`{self.specs[name].name}` {self.done[name][0]} of {self.done[name][1]}" for name in names)
+        return incomplete_section(TITLES[experiment], n_done, n_runs, f"Runs done per sweep: {detail}.")
 
     def model_path(self, experiment: str, run_id: str) -> Path:
         """The saved final model of a run."""
@@ -252,8 +297,11 @@ class Reproduction:
     def section(self, experiment: str):  # -> reports.sections.Section
         from sb3_dbrm.reports import thesis
         from sb3_dbrm.reports.chain import chain_figure, chain_tables_markdown, chain_verdict, run_chain
-        from sb3_dbrm.reports.sections import Section
+        from sb3_dbrm.reports.sections import TITLES, Section
 
+        incomplete = self.incomplete(experiment)
+        if incomplete is not None:
+            return incomplete
         if experiment == "onpolicy":
             return thesis.onpolicy_section(self.sweep("onpolicy"), self.out)
         if experiment == "noise":
@@ -278,7 +326,7 @@ class Reproduction:
         result = run_chain(self.chain_updates, self.chain_lr)
         chain_figure(result, self.out / "fig4_4_chain.png")
         text = f"Non-exploratory (R-only) data; {result.describe()}.\n\n" + chain_tables_markdown(result)
-        section = Section("Chain MDP (Fig. 4.4)", "fig4_4_chain.png", text, [chain_verdict(result)])
+        section = Section(TITLES["chain"], "fig4_4_chain.png", text, [chain_verdict(result)])
         self.seconds["chain"] = time.perf_counter() - start
         self.descriptions["chain"] = result.describe()
         return section
@@ -344,9 +392,13 @@ def reproduce(
     executor: str = "process",
     address: str | None = None,
     engine: str = DEFAULT_ENGINE,
+    train: bool = True,
 ) -> list:
     """
     Run the experiments and write ``REPORT.md``, the figures and ``results.csv`` (every evaluation) to ``out``.
+
+    An experiment whose runs are not all done (``train=False``, or runs another runner holds) gets a section that
+    says how many are ("N of M runs done") instead of its figure, tables and verdicts.
 
     :param experiments: names from :data:`EXPERIMENTS`
     :param profile: ``quick``, ``thesis`` or ``smoke``
@@ -355,23 +407,27 @@ def reproduce(
     :param executor: ``process`` or ``ray``
     :param address: Ray cluster address
     :param engine: ``fleet`` or ``sb3`` (see :func:`~sb3_dbrm.experiments.sweep.run_sweep`)
-    :return: the claims with their verdicts
+    :param train: run what is unfinished first; ``False`` reports on the runs finished so far, training nothing
+    :return: the sections (:class:`~sb3_dbrm.reports.sections.Section`), in order, with their claims' verdicts
     """
     from sb3_dbrm.reports.thesis import write_report
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    job = Reproduction(out, profile, workers, executor, address, engine)
+    job = Reproduction(out, profile, workers, executor, address, engine, train)
     sections = [job.section(experiment) for experiment in experiments]
     total = time.perf_counter() - start
     if job.frames:
         write_csv(pd.concat(job.frames.values(), ignore_index=True), out / "results.csv")
+    flags = f" --workers {workers} --engine {engine}" + ("" if train else " --report-only")
+    others = [experiment for experiment in EXPERIMENTS if experiment not in experiments]
     lines = [
         f"# Reproduction of the thesis's experiments: profile `{profile}`",
         "",
-        f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}"
-        f" --workers {workers} --engine {engine}` in {total / 60:.1f} minutes ({os.cpu_count()} CPUs).",
+        f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}{flags}`"
+        f" in {total / 60:.1f} minutes ({os.cpu_count()} CPUs)."
+        + (f" Not in this report: {', '.join(others)}." if others else ""),
         f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({_steps(N_RESAMPLES)} resamples,"
         " scipy.stats.bootstrap)" + (";" if job.specs else "."),
         *settings_text(job.specs.values()).splitlines(),
@@ -388,7 +444,8 @@ def reproduce(
         for name in job.seconds
     ]
     lines.append("")
-    return write_report(sections, out / "REPORT.md", "\n".join(lines))
+    write_report(sections, out / "REPORT.md", "\n".join(lines))
+    return sections
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -401,6 +458,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--executor", choices=EXECUTORS, default="process")
     parser.add_argument("--address", default=None, help="Ray cluster address (auto or HOST:PORT)")
     parser.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"fleet or sb3 (default: {DEFAULT_ENGINE})")
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="train nothing: write the report from the runs finished so far (a section whose runs are not all done"
+        " says N of M runs done)",
+    )
     args = parser.parse_args(argv)
     if args.address is not None and args.executor != "ray":
         parser.error("--address is for --executor ray")
@@ -417,12 +480,24 @@ def main(argv: list[str] | None = None) -> int:
     experiments = list(EXPERIMENTS) if "all" in args.experiments else list(dict.fromkeys(args.experiments))
     try:
         for experiment in experiments:  # every spec is checked before anything runs
-            for name in {experiment, *NEEDS.get(experiment, ())} & set(SPEC_FILES):
+            for name in experiment_sweeps(experiment):
                 profile_spec(name, args.profile)
-        claims = reproduce(experiments, args.profile, args.out, args.workers, args.executor, args.address, args.engine)
+        sections = reproduce(
+            experiments,
+            args.profile,
+            args.out,
+            args.workers,
+            args.executor,
+            args.address,
+            args.engine,
+            train=not args.report_only,
+        )
     except SpecError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    for claim in claims:
-        print(f"{claim.verdict:>15}: {claim.claim} ({claim.evidence})")
+    for section in sections:
+        if section.progress is not None:
+            print(f"{section.progress:>15}: {section.title} (no verdicts yet)")
+        for claim in section.claims:
+            print(f"{claim.verdict:>15}: {claim.claim} ({claim.evidence})")
     return 0

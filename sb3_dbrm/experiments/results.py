@@ -121,8 +121,10 @@ def collect_results(sweep_folder: str | os.PathLike, run_ids: list[str] | None =
 
     :param sweep_folder: ``<root>/<sweep name>``
     :param run_ids: the runs to include (default: every finished run in the folder)
-    :return: their rows (empty if none)
+    :return: their rows (empty if none, or if the folder does not exist yet)
     """
+    if not Path(sweep_folder).is_dir():
+        return pd.DataFrame()
     folders = sorted(path for path in Path(sweep_folder).iterdir() if path.is_dir())
     if run_ids is not None:
         wanted = set(run_ids)

@@ -15,7 +15,7 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, greater
 from sb3_dbrm.reports.figures import learning_figure
-from sb3_dbrm.reports.sections import Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import TITLES, Section, diagnostics_table, final_rows
 
 FACTOR_ROWS = (
     ("mc_return", "MC return"),
@@ -103,4 +103,4 @@ def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Pa
         "ε = 0.02 policy then collects (a calibrated Q has q0 ≈ mc0); *action gap*: mean over the final replay buffer\n"
         "of the largest minus the second largest Q(s, a).\n\n" + diagnostics_table(frame)
     )
-    return Section("Factor study: why DBRM fails on Acrobot and MountainCar", "factors.png", text, factor_claims(frame))
+    return Section(TITLES["factors"], "factors.png", text, factor_claims(frame))

@@ -1,6 +1,7 @@
 """
-What the report's sections share: the :class:`Section` itself, the key of a run, its final evaluation, and the
-diagnostics table of the final models (the on-policy section and the factor study both show it).
+What the report's sections share: the :class:`Section` itself and its heading, the key of a run, its final
+evaluation, the diagnostics table of the final models (the on-policy section and the factor study both show it)
+and the section of an experiment whose runs are not all done.
 
 A run is identified by its sweep and its ``run_id`` together (:data:`RUN_KEY`), the path of its folder under the
 output root: the same ``run_id`` names runs of different sweeps (``dbrm_Acrobot-v1_noise0.0_seed0`` is a run of
@@ -17,6 +18,16 @@ from sb3_dbrm.reports.stats import mean_ci
 
 # the columns that identify one run in the tidy results: its sweep's folder and its own folder in it
 RUN_KEY = ("sweep", "run_id")
+# each experiment's heading in REPORT.md, complete or not
+TITLES = {
+    "onpolicy": "On-policy (Fig. 4.1)",
+    "noise": "Noise sweep (Fig. 4.2)",
+    "offline": "Off-policy (Fig. 4.3)",
+    "chain": "Chain MDP (Fig. 4.4)",
+    "pnorm": "Higher norms (Fig. 4.5, B.1)",
+    "drift": "Residual drift (Fig. B.2)",
+    "factors": "Factor study: why DBRM fails on Acrobot and MountainCar",
+}
 DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
 
 
@@ -29,12 +40,15 @@ class Section:
     :param figure: the figure's file name, next to ``REPORT.md``
     :param markdown: the section's text and tables
     :param claims: the verdicts of its claims
+    :param progress: ``"N of M runs done"`` while the experiment's runs are not all finished, and the section then
+        has no figure and no verdicts; ``None`` when complete
     """
 
     title: str
     figure: str | None = None
     markdown: str = ""
     claims: list[Verdict] = field(default_factory=list)
+    progress: str | None = None
 
 
 def run_key(frame: pd.DataFrame) -> list[str]:
@@ -58,6 +72,21 @@ def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
         return frame
     last = frame.groupby(run_key(frame), dropna=False)["timestep"].transform("max")
     return frame[frame["timestep"] == last]
+
+
+def incomplete_section(title: str, n_done: int, n_runs: int, detail: str = "") -> Section:
+    """
+    The section of an experiment whose runs are not all finished: how many are, instead of verdicts.
+
+    :param title: the section's heading (:data:`TITLES`)
+    :param n_done: its finished runs
+    :param n_runs: its runs
+    :param detail: what to add (e.g. the count of each sweep)
+    :return: the section, with ``progress`` set
+    """
+    progress = f"{n_done} of {n_runs} runs done"
+    text = f"**{progress}**: no verdicts, figure or tables until every run is done (rerun the command to go on)."
+    return Section(title, markdown=text + (f"\n\n{detail}" if detail else "") + "\n", progress=progress)
 
 
 def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "variant")) -> str:

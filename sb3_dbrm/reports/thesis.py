@@ -8,7 +8,7 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
-from sb3_dbrm.reports.sections import Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import TITLES, Section, diagnostics_table, final_rows
 from sb3_dbrm.reports.stats import mean_ci
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
@@ -77,7 +77,7 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
     claims.append(all_of("DBRM reaches a lower L_D(f;f) than Q-learning", parts, "on every environment"))
     text = final_table(frame) + "\nDiagnostics of the final models (defined in the factor study's section):\n\n"
     text += diagnostics_table(frame, ("env", "algo"))
-    return Section("On-policy (Fig. 4.1)", "fig4_1_onpolicy.png", text, claims)
+    return Section(TITLES["onpolicy"], "fig4_1_onpolicy.png", text, claims)
 
 
 def noise_section(frame: pd.DataFrame, out: Path) -> Section:
@@ -105,7 +105,7 @@ def noise_section(frame: pd.DataFrame, out: Path) -> Section:
         drops("dqn"),
         ("DBRM's drop", "DQN's drop"),
     )
-    return Section("Noise sweep (Fig. 4.2)", "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
+    return Section(TITLES["noise"], "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
 
 
 def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Path, collector: str = "DQN") -> Section:
@@ -161,7 +161,7 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
         claims.append(
             all_of("Q-learning is not sensitive to off-policy data", parts, "off-policy as good as on-policy, every env")
         )
-    return Section("Off-policy (Fig. 4.3)", "fig4_3_offline.png", final_table(frame), claims)
+    return Section(TITLES["offline"], "fig4_3_offline.png", final_table(frame), claims)
 
 
 def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
@@ -189,7 +189,7 @@ def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
                 f"p = {top:g} significantly above p = 2, and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
             )
         )
-    return Section("Higher norms (Fig. 4.5, B.1)", "fig4_5_pnorm.png", final_table(frame, ("env", "p")), claims)
+    return Section(TITLES["pnorm"], "fig4_5_pnorm.png", final_table(frame, ("env", "p")), claims)
 
 
 def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Section:
@@ -219,7 +219,7 @@ def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Se
     ]
     lines = ["| kind | mean \\|δ\\| over seeds [95% CI] |", "|---|---|"]
     lines += [f"| δ({kind}) | {mean_ci(per_seed[kind])} |" for kind in per_seed.columns]
-    return Section("Residual drift (Fig. B.2)", "figB_2_drift.png", "\n".join(lines) + "\n", claims)
+    return Section(TITLES["drift"], "figB_2_drift.png", "\n".join(lines) + "\n", claims)
 
 
 def _envs(frame: pd.DataFrame) -> list[str]:
@@ -231,16 +231,20 @@ def write_report(sections: list[Section], path: str | os.PathLike, header: str) 
     """
     Write ``REPORT.md``: the header, each section's figure and tables, then every claim with its verdict.
 
-    :param sections: the experiments' sections, in order
+    :param sections: the experiments' sections, in order; one whose ``progress`` is set (its runs not all done)
+        gets a row saying so in the claims' table instead of verdicts
     :param path: the Markdown file to write
     :param header: text before the sections (profile, command, run lengths, time)
-    :return: every claim, in order
+    :return: every claim, in order (none of the incomplete sections)
     """
     claims = [claim for section in sections for claim in section.claims]
     lines = [header, "## Claims", "", "| claim | verdict | rule | evidence |", "|---|---|---|---|"]
-    for claim in claims:
-        cells = (text.replace("|", "\\|") for text in (claim.claim, claim.verdict, claim.rule, claim.evidence))
-        lines.append("| {} | **{}** | {} | {} |".format(*cells))
+    for section in sections:
+        rows = [(claim.claim, claim.verdict, claim.rule, claim.evidence) for claim in section.claims]
+        if section.progress is not None:  # its claims are not judged on part of its runs
+            rows = [(f"{section.title}: its claims", section.progress, "verdicts once every run is done", "")]
+        for cells in rows:
+            lines.append("| {} | **{}** | {} | {} |".format(*(text.replace("|", "\\|") for text in cells)))
     lines.append("")
     for section in sections:
         lines += [f"## {section.title}", ""]
