@@ -3,13 +3,24 @@ The reproduction around its sweeps, on run folders written here as the sweep run
 which runs a report reads, what it says of unfinished sweeps, the settings it states, the plan it prints.
 """
 
+import re
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
-from sb3_dbrm.experiments.reproduce import Reproduction, main, profile_spec, reproduce
+from sb3_dbrm.experiments.reproduce import (
+    EXPERIMENTS,
+    FLEET_ONLINE_RATE,
+    Reproduction,
+    fleet_rate,
+    main,
+    plan,
+    profile_spec,
+    reproduce,
+)
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.runs import run_folder
 from sb3_dbrm.experiments.spec import RunConfig
@@ -109,3 +120,49 @@ def test_an_experiment_of_several_sweeps_counts_the_runs_of_all(tmp_path):
     assert onpolicy.progress is None and onpolicy.claims
     assert factors.progress == "13 of 18 runs done" and not factors.claims and factors.figure is None
     assert "`onpolicy` 12 of 12, `factors_residual_weight` 1 of 4, `factors_timeouts` 0 of 2" in factors.markdown
+
+
+def _plan_row(out: str, sweep: str) -> list[str]:
+    (line,) = [line for line in out.splitlines() if re.match(rf"\w+\s+{sweep}\s", line)]
+    return re.split(r"\s{2,}", line.strip())
+
+
+def test_the_command_prints_the_work_left_and_its_expected_time_before_it_starts(tmp_path, capsys):
+    runs = profile_spec("onpolicy", "smoke").runs
+    for run in runs[:7]:
+        finish(run, tmp_path / "runs")
+    assert main(["onpolicy", "chain", "--profile", "smoke", "--out", str(tmp_path), "--report-only"]) == 0
+    out = capsys.readouterr().out
+    assert out.index("Planned compute (fleet engine") < out.index("runs done: On-policy")
+    # 5 runs of 300 steps left, updates after the 100 learning steps; no datasets; seconds at the fleet's rate
+    experiment, _, done, agent_steps, gradient_steps, datasets, expected = _plan_row(out, "onpolicy")
+    assert (experiment, done, agent_steps, gradient_steps, datasets) == ("onpolicy", "7 of 12", "1 500", "1 000", "0")
+    assert expected.endswith(" s") and "chain: tabular" in out
+
+
+def test_the_thesis_plan_counts_the_thesis_compute():
+    plans = plan(list(EXPERIMENTS), "thesis", "nowhere", workers=2, engine="fleet")
+    assert [p.sweep for p in plans] == [
+        "onpolicy",
+        "mountaincar_noise",
+        "noise_envs",
+        "offline",
+        "pnorm_offline",
+        "factors_residual_weight",
+        "factors_timeouts",
+    ]
+    # the README's count: 216.6M agent-steps with the datasets' collection, 337.5M offline gradient steps
+    assert sum(p.agent_steps for p in plans) == 216_600_000 and sum(p.n_runs for p in plans) == 720
+    offline = {p.sweep: p for p in plans}
+    assert offline["offline"].n_datasets == offline["pnorm_offline"].n_datasets == 30
+    assert offline["pnorm_offline"].gradient_steps == 90 * 2_500_000 + 30 * (1_875_000 - 1_000)
+    # the same work takes longer one SB3 model per run
+    sb3 = plan(list(EXPERIMENTS), "thesis", "nowhere", workers=2, engine="sb3")
+    assert sum(p.seconds for p in sb3) > 1.5 * sum(p.seconds for p in plans) > 0
+
+
+def test_fleet_rates_are_the_measured_ones_at_measured_sizes_and_between_them_else():
+    for size, rate in FLEET_ONLINE_RATE.items():
+        assert fleet_rate(FLEET_ONLINE_RATE, size) == pytest.approx(rate)
+    assert FLEET_ONLINE_RATE[8] < fleet_rate(FLEET_ONLINE_RATE, 20) < FLEET_ONLINE_RATE[32]
+    assert fleet_rate(FLEET_ONLINE_RATE, 1_000) == pytest.approx(FLEET_ONLINE_RATE[128])

@@ -16,18 +16,21 @@ import os
 import sys
 import time
 from collections.abc import Iterable
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import yaml
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
+from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
 from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
-from sb3_dbrm.experiments.spec import ALGORITHMS, RunConfig, SpecError, SweepSpec, parse_spec
+from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
@@ -162,17 +165,214 @@ def _describe_spec(spec: SweepSpec, raw: dict[str, Any]) -> str:
     return text
 
 
-def hyperparameter(run: RunConfig, key: str) -> Any:
+def hyperparameter(run: RunConfig | DatasetConfig, key: str) -> Any:
     """
-    A run's hyperparameter: the spec's value, else the default of its algorithm's constructor.
+    A run's (or a dataset's collector's) hyperparameter: the spec's value, else the default of its algorithm.
 
-    :param run: the run
+    :param run: the run or dataset
     :param key: the constructor's keyword
     :return: the value
     """
     if key in run.hyperparams:
         return run.hyperparams[key]
     return inspect.signature(ALGORITHMS[run.algo]).parameters[key].default
+
+
+# ---- the planned compute ---------------------------------------------------------------------------------------
+
+# Measured on this 2-core machine, one torch thread per task, at the thesis settings (64-64 tanh, batch 32, one
+# gradient step per env step), from the README: "Fleet throughput" (python benchmarks/fleet.py --rounds 2, the mean
+# over CartPole, Acrobot and MountainCar), "Throughput" (PNormDBRM at 592/637 of DBRM's rate) and DSBRM's cost
+# (510 env steps/s). Online: agent-steps per second (each an env step and a gradient step); offline: gradient
+# steps per second. Fleets: the total over their K members, by K.
+SB3_ONLINE_RATE = {"dqn": 561.0, "dbrm": 617.0, "pnorm_dbrm": 574.0, "dsbrm": 510.0}
+SB3_OFFLINE_RATE = {"dqn": 727.0, "dbrm": 875.0, "pnorm_dbrm": 813.0}
+FLEET_ONLINE_RATE = {1: 780.0, 8: 4512.0, 32: 9914.0, 128: 12995.0}
+FLEET_OFFLINE_RATE = {1: 1304.0, 8: 6187.0, 32: 12990.0, 128: 16690.0}
+
+
+def fleet_rate(rates: dict[int, float], members: int) -> float:
+    """
+    A fleet's rate, interpolated between the measured fleet sizes on log scales (the end ones beyond them).
+
+    :param rates: measured rate by number of members (:data:`FLEET_ONLINE_RATE`, :data:`FLEET_OFFLINE_RATE`)
+    :param members: the fleet's members
+    :return: steps per second, all members together
+    """
+    sizes = sorted(rates)
+    return float(np.exp(np.interp(np.log(members), np.log(sizes), np.log([rates[size] for size in sizes]))))
+
+
+def online_updates(run: RunConfig | DatasetConfig, n_steps: int) -> int:
+    """
+    The gradient steps an online learner makes in ``n_steps`` env steps: after ``learning_starts``, ``gradient_steps``
+    every ``train_freq`` steps (``train_freq`` in episodes counted as steps).
+
+    :param run: the run, or the dataset whose collector learns
+    :param n_steps: env steps
+    :return: gradient steps
+    """
+    train_freq = hyperparameter(run, "train_freq")
+    every = int(train_freq[0] if isinstance(train_freq, list | tuple) else train_freq)
+    gradient_steps = int(hyperparameter(run, "gradient_steps"))
+    per_update = every if gradient_steps < 0 else gradient_steps  # -1: as many as env steps collected
+    return max(0, n_steps - int(hyperparameter(run, "learning_starts"))) // every * per_update
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """
+    What is left of one sweep and how long it should take.
+
+    :param experiment: the first experiment (of those asked) that needs the sweep
+    :param sweep: the sweep's name (its folder)
+    :param n_runs: its runs
+    :param n_done: its runs finished before
+    :param agent_steps: env steps left, of its unfinished runs and of the datasets they need collected
+    :param gradient_steps: gradient steps left, online and offline, datasets' collectors included
+    :param n_datasets: datasets to collect
+    :param seconds: the expected wall time at the measured rates
+    """
+
+    experiment: str
+    sweep: str
+    n_runs: int
+    n_done: int
+    agent_steps: int
+    gradient_steps: int
+    n_datasets: int
+    seconds: float
+
+
+def _makespan(seconds: list[float], parallel: int) -> float:
+    # tasks given to ``parallel`` workers as they free up: no less than the longest, nor than an even split
+    return max(sum(seconds) / parallel, max(seconds)) if seconds else 0.0
+
+
+def plan_sweep(experiment: str, spec: SweepSpec, root: str | os.PathLike, workers: int, engine: str) -> SweepPlan:
+    """
+    The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
+
+    The sweep runner's phases follow each other: the datasets, then the fleets, then the runs trained as single SB3
+    models; each phase's tasks share ``min(workers, CPUs)`` cores, one each. Evaluations and diagnostics are not
+    counted, nor the load of other jobs; collecting a dataset without learning is counted at the learning rate.
+
+    :param experiment: the experiment it is planned for
+    :param spec: the sweep
+    :param root: the output root (``OUT/runs``): finished runs and datasets there are not counted
+    :param workers: parallel tasks
+    :param engine: ``fleet`` or ``sb3``
+    :return: the plan
+    """
+    pending = [run for run in spec.runs if not is_done(run_folder(root, run))]
+    needed = {run.dataset.dataset_id: run.dataset for run in pending if run.dataset is not None}
+    datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
+    agent_steps = gradient_steps = 0
+    collecting = []
+    for dataset in datasets:
+        learning = dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
+        steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
+        agent_steps += steps
+        gradient_steps += online_updates(dataset, learning)
+        collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
+    for run in pending:
+        online = run.mode == "online"
+        agent_steps += run.n_timesteps if online else 0
+        gradient_steps += online_updates(run, run.n_timesteps) if online else run.n_timesteps
+    fleets = [run for run in pending if engine == "fleet" and fleet_supports(run)]
+    fleet_seconds = []
+    for group in group_runs(fleets):
+        rates = FLEET_ONLINE_RATE if group.runs[0].mode == "online" else FLEET_OFFLINE_RATE
+        fleet_seconds.append(sum(run.n_timesteps for run in group.runs) / fleet_rate(rates, len(group.runs)))
+    single_seconds = [
+        run.n_timesteps / (SB3_ONLINE_RATE if run.mode == "online" else SB3_OFFLINE_RATE)[run.algo]
+        for run in pending
+        if run not in fleets
+    ]
+    parallel = max(1, min(workers, os.cpu_count() or 1))
+    seconds = sum(_makespan(phase, parallel) for phase in (collecting, fleet_seconds, single_seconds))
+    n_done = len(spec.runs) - len(pending)
+    return SweepPlan(experiment, spec.name, len(spec.runs), n_done, agent_steps, gradient_steps, len(datasets), seconds)
+
+
+def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: int, engine: str) -> list[SweepPlan]:
+    """
+    What the reproduction will run: each sweep of the experiments once, under the first experiment that needs it.
+
+    :param experiments: names from :data:`EXPERIMENTS`
+    :param profile: the profile
+    :param out: the output folder (runs under ``out/runs``)
+    :param workers: parallel tasks
+    :param engine: ``fleet`` or ``sb3``
+    :return: one plan per sweep, in the order they run
+    """
+    first: dict[str, str] = {}
+    for experiment in experiments:
+        for name in experiment_sweeps(experiment):
+            first.setdefault(name, experiment)
+    root = Path(out) / "runs"
+    return [plan_sweep(first[name], profile_spec(name, profile), root, workers, engine) for name in first]
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.0f} min" if seconds < 90 * 60 else f"{seconds / 3600:.1f} h"
+
+
+def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engine: str) -> str:
+    """
+    The planned compute as the command prints it before it starts: per sweep and in total.
+
+    :param plans: the output of :func:`plan`
+    :param experiments: the experiments asked for (those without a sweep of their own are named below the table)
+    :param workers: parallel tasks
+    :param engine: ``fleet`` or ``sb3``
+    :return: the text
+    """
+    parallel = max(1, min(workers, os.cpu_count() or 1))
+    header = ("experiment", "sweep", "runs done", "agent-steps", "gradient steps", "datasets", "expected time")
+    rows = [
+        (
+            p.experiment,
+            p.sweep,
+            f"{p.n_done} of {p.n_runs}",
+            _steps(p.agent_steps),
+            _steps(p.gradient_steps),
+            str(p.n_datasets),
+            _duration(p.seconds),
+        )
+        for p in plans
+    ]
+    total = (
+        "total",
+        "",
+        f"{sum(p.n_done for p in plans)} of {sum(p.n_runs for p in plans)}",
+        _steps(sum(p.agent_steps for p in plans)),
+        _steps(sum(p.gradient_steps for p in plans)),
+        str(sum(p.n_datasets for p in plans)),
+        _duration(sum(p.seconds for p in plans)),
+    )
+    widths = [max(len(row[i]) for row in (header, *rows, total)) for i in range(len(header))]
+
+    def line(cells: tuple[str, ...]) -> str:
+        # names to the left, numbers to the right
+        padded = (
+            cell.ljust(width) if i < 2 else cell.rjust(width)
+            for i, (cell, width) in enumerate(zip(cells, widths, strict=True))
+        )
+        return "  ".join(padded).rstrip()
+
+    lines = [
+        f"Planned compute ({engine} engine, {parallel} tasks at a time): an estimate, at the rates measured on a 2-core",
+        'machine (README, "Fleet throughput"); evaluations and other jobs\' load not counted.',
+        line(header),
+        *(line(row) for row in rows),
+        line(total),
+    ]
+    others = {"chain": "tabular, seconds", "drift": "analysis of the onpolicy and offline models, minutes"}
+    lines += [f"{name}: {others[name]}" for name in experiments if name in others]
+    return "\n".join(lines)
 
 
 def _choices(values: Iterable[Any]) -> str:
@@ -482,6 +682,14 @@ def main(argv: list[str] | None = None) -> int:
         for experiment in experiments:  # every spec is checked before anything runs
             for name in experiment_sweeps(experiment):
                 profile_spec(name, args.profile)
+        print(
+            plan_text(
+                plan(experiments, args.profile, args.out, args.workers, args.engine), experiments, args.workers, args.engine
+            )
+        )
+        if args.report_only:
+            print("--report-only: nothing is trained; the report covers the runs done")
+        sys.stdout.flush()
         sections = reproduce(
             experiments,
             args.profile,
