@@ -14,8 +14,9 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm import DBRM, DoubleDQN, PNormDBRM
 from sb3_dbrm.common.evaluation import VectorizedEvaluator
+from sb3_dbrm.common.heads import BASELINES_Q_HEAD
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.fleet.buffers import FleetBatch
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
@@ -23,19 +24,25 @@ from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, Fleet, make_member_env
 from sb3_dbrm.fleet.networks import clip_member_grad_norms
 from sb3_dbrm.offline import TransitionDataset
 
+DEEPQ_HEAD = dict(net_arch=[64, 64], activation_fn=th.nn.Tanh, **BASELINES_Q_HEAD)
 CASES = {
     "dqn": dict(algo="dqn"),
+    "double_dqn": dict(algo="double_dqn"),
+    "dqn_deepq_head": dict(algo="dqn", policy_kwargs=DEEPQ_HEAD),
+    "dbrm_deepq_head": dict(algo="dbrm", policy_kwargs=DEEPQ_HEAD),
+    "dbrm_head_no_dueling": dict(algo="dbrm", policy_kwargs=dict(head_net_arch=[32], head_init="glorot")),
     "dbrm": dict(algo="dbrm", vary={"residual_weight": [1.0, 0.5, 0.0]}),
     "dbrm_huber": dict(algo="dbrm", loss="huber", vary={"learning_rate": [5e-4, 1e-3, 1e-2]}),
     "pnorm_dbrm": dict(algo="pnorm_dbrm", vary={"p": [2.0, 6.0, 10.0]}),
 }
-CLASSES = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+CLASSES = {"dqn": DQN, "double_dqn": DoubleDQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+PLAIN_CASES = [case for case in CASES if "policy_kwargs" not in CASES[case]]
 
 
 def random_batch(fleet: Fleet, seed: int, reward_scales: list[float]) -> FleetBatch:
     """A batch per member; larger rewards give larger gradients (so some members clip and others do not)."""
     generator = th.Generator().manual_seed(seed)
-    k, b, d = fleet.n_members, fleet.batch_size, fleet.layer_sizes[0]
+    k, b, d = fleet.n_members, fleet.batch_size, fleet.obs_dim
     scales = th.tensor(reward_scales).repeat_interleave(k // len(reward_scales)).view(k, 1, 1)
     return FleetBatch(
         th.randn(k, b, d, generator=generator),
@@ -72,15 +79,15 @@ def test_initialization_is_sb3s(case: str) -> None:
     fleet = make_fleet(case, seeds=[3])
     for k in range(fleet.n_members):
         variant, seed = fleet.members[k]
-        model = CLASSES[fleet.algo]("MlpPolicy", make_member_env("CartPole-v1"), seed=seed, **fleet.variant_kwargs[variant])
+        model = CLASSES[fleet.algo](fleet.policy, make_member_env("CartPole-v1"), seed=seed, **fleet.variant_kwargs[variant])
         th.testing.assert_close(fleet_params(fleet, k), sb3_params(model), rtol=0, atol=0)
 
 
-@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("case", PLAIN_CASES)
 def test_updates_equal_sb3_train(case: str) -> None:
     """Each update of member k equals its SB3 class's train() on the same weights and batch, Adam included."""
     # a norm between the members' gradient norms on these batches: some members clip, others not
-    max_grad_norm = 0.4 if case in ("dqn", "dbrm_huber") else 1.0
+    max_grad_norm = 0.4 if CASES[case]["algo"] in ("dqn", "double_dqn") or case == "dbrm_huber" else 1.0
     fleet = make_fleet(case, seeds=[0] if "vary" in CASES[case] else [0, 1, 2], max_grad_norm=max_grad_norm)
     models = [fleet.member(k) for k in range(fleet.n_members)]
     if fleet.q_target is not None:
@@ -110,7 +117,32 @@ def test_updates_equal_sb3_train(case: str) -> None:
     assert 0 < len(clipped) < fleet.n_members, "the test must clip some members and not others"
 
 
-@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("case", [case for case in CASES if case not in PLAIN_CASES])
+def test_head_updates_equal_sb3_train(case: str) -> None:
+    """
+    With the Q-head (sb3_dbrm.common.heads), each update's clipped gradient equals SB3's train() to 1e-6, and the
+    weights follow SB3's over 20 updates. The weights are held to 1e-5, not 1e-6: the 256-unit ReLU layer's
+    gradients include sums that cancel to ~1e-6, where the last bit of a sum taken in another order (bmm against
+    mm) is a visible part of g / (|g| + eps) in Adam's step.
+    """
+    fleet = make_fleet(case, seeds=[0, 1, 2], max_grad_norm=1.0)
+    models = [fleet.member(k) for k in range(fleet.n_members)]
+    for model in models:
+        model.set_logger(configure(None, []))
+    for step in range(20):
+        batch = random_batch(fleet, step, reward_scales=[0.01, 1.0, 30.0])
+        fleet.update(batch)
+        grads = th.cat([param.grad.transpose(1, 2).reshape(fleet.n_members, -1) for param in fleet._parameters], 1)
+        for k, model in enumerate(models):
+            model.replay_buffer.sample = lambda *args, k=k, batch=batch, **kwargs: member_samples(batch, k)
+            model.train(gradient_steps=1, batch_size=fleet.batch_size)
+            sb3_grads = th.cat([param.grad.flatten() for param in model.q_net.parameters()])
+            assert sb3_grads.abs().max() > 0
+            th.testing.assert_close(grads[k], sb3_grads, rtol=1e-4, atol=1e-6)
+            th.testing.assert_close(fleet_params(fleet, k), sb3_params(model), rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("case", PLAIN_CASES)
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
 def test_hand_written_gradient_equals_autograds(case: str, activation: str) -> None:
     """The fleet's gradient by hand (sb3_dbrm.fleet.backprop) equals autograd's on the same weights and batch."""
@@ -256,9 +288,11 @@ def test_evaluation_equals_the_sb3_evaluator() -> None:
         assert (result.ci_low, result.ci_high) == (expected.ci_low, expected.ci_high)
 
 
-@pytest.mark.parametrize("algo", ["dqn", "pnorm_dbrm"])
-def test_saved_member_loads_and_predicts_identically(algo: str, tmp_path: Path) -> None:
-    fleet = Fleet(algo, "Acrobot-v1", seeds=[0, 1], device="cpu")
+@pytest.mark.parametrize("algo, policy_kwargs", [("dqn", None), ("pnorm_dbrm", None), ("double_dqn", DEEPQ_HEAD)])
+def test_saved_member_loads_and_predicts_identically(algo: str, policy_kwargs: dict | None, tmp_path: Path) -> None:
+    fleet = Fleet(
+        algo, "Acrobot-v1", seeds=[0, 1], device="cpu", **({"policy_kwargs": policy_kwargs} if policy_kwargs else {})
+    )
     fleet.learn(1_200)
     files = fleet.save(tmp_path)
     observations = np.random.default_rng(0).normal(size=(64, 6)).astype(np.float32)

@@ -21,7 +21,7 @@ SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU)
 
 def supports(network: StackedQNetwork) -> bool:
     """Whether :class:`StackedBackprop` can differentiate this network (else the fleet uses autograd)."""
-    return type(network.activation) in SUPPORTED_ACTIVATIONS
+    return network.head is None and type(network.activation) in SUPPORTED_ACTIVATIONS
 
 
 class StackedBackprop:

@@ -26,24 +26,30 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import ReplayBufferSamples, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule, get_device
 
+from sb3_dbrm.common.heads import QHeadNetwork, QHeadPolicy
 from sb3_dbrm.common.losses import huber_loss, power_mean_loss, squared_loss
 from sb3_dbrm.common.residuals import bellman_residuals
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.dbrm import DBRM
+from sb3_dbrm.double_dqn import DoubleDQN
 from sb3_dbrm.fleet.backprop import StackedBackprop
 from sb3_dbrm.fleet.backprop import supports as supports_backprop
 from sb3_dbrm.fleet.buffers import FleetBatch, FleetReplayBuffer, MemberStreams
 from sb3_dbrm.fleet.envs import make_fleet_env
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
 from sb3_dbrm.fleet.logs import MemberLogs
-from sb3_dbrm.fleet.networks import StackedAdam, StackedQNetwork, clip_member_grad_norms
+from sb3_dbrm.fleet.networks import StackedAdam, StackedHead, StackedQNetwork, clip_member_grad_norms, member_linears
 from sb3_dbrm.offline.dataset import TransitionDataset
 from sb3_dbrm.pnorm_dbrm import PNormDBRM
 from sb3_dbrm.wrappers import RandomActionWrapper
 
 SelfFleet = TypeVar("SelfFleet", bound="Fleet")
 
-ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "double_dqn": DoubleDQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+# the algorithms with a target network (Huber loss, target synced every target_update_interval steps)
+Q_LEARNING = ("dqn", "double_dqn")
+# policy_kwargs of the Q-head (sb3_dbrm.common.heads): SB3's DQN takes them through QHeadPolicy
+HEAD_KWARGS = ("dueling", "head_net_arch", "head_activation_fn", "head_init")
 # the only hyperparameters that may differ between members; everything else is shared
 VARY_KEYS = ("noise_level", "p", "residual_weight", "learning_rate")
 SUPPORTED_HYPERPARAMS = (
@@ -160,7 +166,10 @@ class Fleet:
         self.seeds_per_variant = [int(seed) for seed in seeds]
         self.vary = {key: list(values) for key, values in vary.items()}
         self.device = get_device(device)
-        self.hyperparams = {**(THESIS_DQN_HYPERPARAMS if algo == "dqn" else THESIS_HYPERPARAMS), **hyperparams}
+        self.hyperparams = {**(THESIS_DQN_HYPERPARAMS if algo in Q_LEARNING else THESIS_HYPERPARAMS), **hyperparams}
+        # SB3's DQN policy has no Q-head options; QHeadPolicy is that policy with them
+        with_head = algo == "dqn" and set(self.hyperparams.get("policy_kwargs") or {}) & set(HEAD_KWARGS)
+        self.policy: str | type = QHeadPolicy if with_head else "MlpPolicy"
         # one SB3 model per variant checks every value as the SB3 class does, and gives spaces and settings
         self.variant_kwargs: list[dict[str, Any]] = []
         self.variant_noise: list[float] = []
@@ -175,7 +184,7 @@ class Fleet:
                     kwargs[key] = values[i]
             self.variant_kwargs.append(kwargs)
             self.variant_noise.append(noise)
-            self.templates.append(self.algo_class("MlpPolicy", gym.make(env), seed=seeds[0], device="cpu", **kwargs))
+            self.templates.append(self.algo_class(self.policy, gym.make(env), seed=seeds[0], device="cpu", **kwargs))
         self.members = [(i, seed) for i in range(n_variants) for seed in self.seeds_per_variant]
         self.n_members = len(self.members)
         self.seeds = [seed for _, seed in self.members]
@@ -193,8 +202,8 @@ class Fleet:
     def _check_applies(algo: str, key: str) -> None:
         if key == "p" and algo != "pnorm_dbrm":
             raise ValueError(f"`p` is a hyperparameter of pnorm_dbrm, not of {algo}")
-        if key == "residual_weight" and algo == "dqn":
-            raise ValueError("`residual_weight` is a hyperparameter of dbrm and pnorm_dbrm, not of dqn")
+        if key == "residual_weight" and algo in Q_LEARNING:
+            raise ValueError(f"`residual_weight` is a hyperparameter of dbrm and pnorm_dbrm, not of {algo}")
 
     def _read_settings(self) -> None:
         """The shared settings, from the template models (so exactly the SB3 class's reading of them)."""
@@ -230,13 +239,22 @@ class Fleet:
         self.exploration_schedule = LinearSchedule(
             template.exploration_initial_eps, template.exploration_final_eps, template.exploration_fraction
         )
-        self.target_update_interval = int(template.target_update_interval) if self.algo == "dqn" else None
-        self.tau = float(template.tau) if self.algo == "dqn" else None
-        self.loss = "huber" if self.algo == "dqn" else template.loss
+        q_learning = self.algo in Q_LEARNING
+        self.target_update_interval = int(template.target_update_interval) if q_learning else None
+        self.tau = float(template.tau) if q_learning else None
+        self.loss = "huber" if q_learning else template.loss
         policy = template.policy
-        linears = [module for module in policy.q_net.q_net if isinstance(module, th.nn.Linear)]
-        self.layer_sizes = [linears[0].in_features] + [linear.out_features for linear in linears]
+        linears = member_linears(policy.q_net)
         self.activation_fn = policy.activation_fn
+        self.head: StackedHead | None = None
+        if isinstance(policy.q_net, QHeadNetwork):
+            q_net = policy.q_net
+            self.head = StackedHead(len(q_net.net_arch), len(q_net.head_net_arch) + 1, q_net.dueling, q_net.head_activation_fn)
+            self.layer_sizes: list[Any] = [(linear.in_features, linear.out_features) for linear in linears]
+            self.obs_dim = linears[0].in_features
+        else:
+            self.layer_sizes = [linears[0].in_features] + [linear.out_features for linear in linears]
+            self.obs_dim = self.layer_sizes[0]
         per_member = [self.templates[i] for i, _ in self.members]
         self.learning_rates = [float(model.learning_rate) for model in per_member]  # type: ignore[arg-type]
         betas = [getattr(model, "residual_weight", 1.0) for model in per_member]
@@ -253,7 +271,7 @@ class Fleet:
     def _build(self) -> None:
         """Networks initialized as SB3 initializes each member's, its optimizer, buffers and streams."""
         k = self.n_members
-        self.q_net = StackedQNetwork(k, self.layer_sizes, self.activation_fn, self.device)
+        self.q_net = StackedQNetwork(k, self.layer_sizes, self.activation_fn, self.device, self.head)
         for member, (variant, seed) in enumerate(self.members):
             template = self.templates[variant]
             # what SB3's _setup_model does: set_random_seed(seed), then build the policy (q_net first)
@@ -264,8 +282,8 @@ class Fleet:
                 )
             self.q_net.load_member(member, policy.q_net)
         self.q_target: StackedQNetwork | None = None
-        if self.algo == "dqn":
-            self.q_target = StackedQNetwork(k, self.layer_sizes, self.activation_fn, self.device)
+        if self.algo in Q_LEARNING:
+            self.q_target = StackedQNetwork(k, self.layer_sizes, self.activation_fn, self.device, self.head)
             self.q_target.requires_grad_(False)
             self.q_target.copy_from(self.q_net)
         self._parameters = self.q_net.stacked_parameters()
@@ -314,6 +332,9 @@ class Fleet:
         else:
             with th.no_grad():
                 next_q_values = self.q_target(batch.next_observations)
+                if self.algo == "double_dqn":
+                    # Double DQN: the online network picks a' = argmax Q(s', ·), the target network values it
+                    next_q_values = next_q_values.gather(2, self.q_net(batch.next_observations).argmax(dim=2, keepdim=True))
             q_values = self.q_net(batch.observations)
         current_q = q_values.gather(2, batch.actions)
         flat = ReplayBufferSamples(
@@ -350,9 +371,11 @@ class Fleet:
         assert self._backprop is not None
         k, b = batch.actions.shape[:2]
         two_sided = self.q_target is None  # DBRM: Q(s, ·) and Q(s', ·) of the online network in one pass
-        inputs = self._backprop.inputs(2 * b if two_sided else b, batch.observations)
+        # Double DQN needs the online network's Q(s', ·) too (no gradient flows through it)
+        both = two_sided or self.algo == "double_dqn"
+        inputs = self._backprop.inputs(2 * b if both else b, batch.observations)
         inputs[:, :b].copy_(batch.observations)
-        if two_sided:
+        if both:
             inputs[:, b:].copy_(batch.next_observations)
         q_all = self._backprop.forward()
         q_values = q_all[:, :b]
@@ -361,7 +384,11 @@ class Fleet:
         else:
             assert self._target_pass is not None
             self._target_pass.inputs(b, batch.next_observations).copy_(batch.next_observations)
-            next_max = self._target_pass.forward().max(dim=2, keepdim=True).values
+            target_next = self._target_pass.forward()
+            if self.algo == "double_dqn":
+                next_max = target_next.gather(2, q_all[:, b:].argmax(dim=2, keepdim=True))
+            else:
+                next_max = target_next.max(dim=2, keepdim=True).values
         current_q = q_values.gather(2, batch.actions)
         bootstrap = (1 - batch.dones) * self.gamma
         delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
@@ -517,7 +544,7 @@ class Fleet:
         self._check_run_args(total_timesteps, log_interval, checkpoint_dir, checkpoint_interval)
         self.mode = "online"
         if self.buffer is None:
-            obs_dim = self.layer_sizes[0]
+            obs_dim = self.obs_dim
             self.buffer = FleetReplayBuffer(
                 self.n_members, self.buffer_size, obs_dim, self.device, self.handle_timeout_termination
             )
@@ -638,7 +665,7 @@ class Fleet:
         for dataset in loaded:
             dataset.check_spaces(self.observation_space, self.action_space)
         longest = max(len(dataset) for dataset in loaded)
-        buffer = FleetReplayBuffer(len(loaded), longest, self.layer_sizes[0], self.device, self.handle_timeout_termination)
+        buffer = FleetReplayBuffer(len(loaded), longest, self.obs_dim, self.device, self.handle_timeout_termination)
         for row, dataset in enumerate(loaded):
             done = dataset.terminated if self.handle_timeout_termination else dataset.terminated | dataset.truncated
             buffer.fill_row(
@@ -819,7 +846,7 @@ class Fleet:
             raise IndexError(f"member {k} out of range: the fleet has {self.n_members} members")
         variant, seed = self.members[k]
         model = self.algo_class(
-            "MlpPolicy",
+            self.policy,
             make_member_env(self.env_id, self.noise_levels[k]),
             seed=seed,
             device=self.device,
@@ -852,7 +879,7 @@ class Fleet:
         model.num_timesteps = self.num_timesteps
         model._n_updates = self.n_updates
         model.exploration_rate = self.exploration_rate
-        if self.algo == "dqn":
+        if self.algo in Q_LEARNING:
             model._n_calls = self._n_calls
         return model
 

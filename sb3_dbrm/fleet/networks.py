@@ -8,29 +8,68 @@ member's entries, and it is computed per member.
 """
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch as th
 from stable_baselines3.dqn.policies import QNetwork
 from torch import nn
 
 
+@dataclass(frozen=True)
+class StackedHead:
+    """
+    The Q-head of :class:`~sb3_dbrm.common.heads.QHeadNetwork` (Baselines' ``deepq`` head) on top of the trunk.
+
+    :param trunk_layers: the trunk's linear layers (each followed by the trunk's activation)
+    :param stream_layers: the linear layers of each stream (the head's activation between them)
+    :param dueling: a state-value stream beside the action scores: Q = V + A - mean_a A
+    :param activation_fn: the streams' activation
+    """
+
+    trunk_layers: int
+    stream_layers: int
+    dueling: bool
+    activation_fn: type[nn.Module]
+
+
+def member_linears(q_net: QNetwork) -> list[nn.Linear]:
+    """An SB3 Q-network's linear layers in ``q_net.parameters()`` order (``QNetwork`` or ``QHeadNetwork``)."""
+    return [module for module in q_net.modules() if isinstance(module, nn.Linear)]
+
+
 class StackedQNetwork(nn.Module):
     """
-    K Q-networks of one architecture (SB3's ``QNetwork`` MLP: linear layers with an activation between them).
+    K Q-networks of one architecture: SB3's ``QNetwork`` MLP (linear layers with an activation between them),
+    or with ``head`` the dueling / deep Q-head of :class:`~sb3_dbrm.common.heads.QHeadNetwork`.
 
     :param n_members: K
-    :param layer_sizes: input size, hidden sizes, output size (number of actions)
+    :param layer_sizes: input size, hidden sizes, output size (number of actions); with ``head``, the
+        (in, out) sizes of every linear layer in SB3's parameter order (trunk, action scores, state value)
     :param activation_fn: the activation between layers (an elementwise ``nn.Module`` class, e.g. ``nn.Tanh``)
     :param device: where the parameters live
+    :param head: the Q-head's layout, or ``None`` for the plain MLP
     """
 
     def __init__(
-        self, n_members: int, layer_sizes: Sequence[int], activation_fn: type[nn.Module], device: th.device | str = "cpu"
+        self,
+        n_members: int,
+        layer_sizes: Sequence[int] | Sequence[tuple[int, int]],
+        activation_fn: type[nn.Module],
+        device: th.device | str = "cpu",
+        head: StackedHead | None = None,
     ) -> None:
         super().__init__()
         self.n_members = n_members
-        self.layer_sizes = list(layer_sizes)
-        self.shapes = list(zip(self.layer_sizes[:-1], self.layer_sizes[1:], strict=True))
+        self.head = head
+        if head is None:
+            self.layer_sizes = [int(size) for size in layer_sizes]  # type: ignore[arg-type]
+            self.shapes = list(zip(self.layer_sizes[:-1], self.layer_sizes[1:], strict=True))
+        else:
+            self.shapes = [(int(n_in), int(n_out)) for n_in, n_out in layer_sizes]  # type: ignore[misc]
+            self.layer_sizes = [self.shapes[0][0]]
+            expected = head.trunk_layers + head.stream_layers * (2 if head.dueling else 1)
+            if len(self.shapes) != expected:
+                raise ValueError(f"the head {head} has {expected} linear layers, not {len(self.shapes)}")
         self.weights = nn.ParameterList(
             [nn.Parameter(th.zeros(n_members, n_in, n_out, device=device)) for n_in, n_out in self.shapes]
         )
@@ -38,6 +77,7 @@ class StackedQNetwork(nn.Module):
             [nn.Parameter(th.zeros(n_members, 1, n_out, device=device)) for _, n_out in self.shapes]
         )
         self.activation = activation_fn()
+        self.head_activation = head.activation_fn() if head is not None else None
 
     def stacked_parameters(self) -> list[th.Tensor]:
         """The parameters in SB3's ``q_net.parameters()`` order: weight then bias of each layer, each (K, ...)."""
@@ -47,6 +87,15 @@ class StackedQNetwork(nn.Module):
         """A (K, P) copy of every member's parameters, in SB3's order (weights transposed to SB3's (out, in))."""
         return th.cat([tensor.detach().transpose(1, 2).reshape(self.n_members, -1) for tensor in self.stacked_parameters()], 1)
 
+    def _layers(self, x: th.Tensor, first: int, last: int, activation: nn.Module, after_last: bool) -> th.Tensor:
+        in_place = isinstance(activation, nn.Tanh)
+        for i in range(first, last):
+            x = th.baddbmm(self.biases[i], x, self.weights[i])
+            if i < last - 1 or after_last:
+                # baddbmm's backward does not read its output, so tanh may overwrite it: one buffer less a layer
+                x = x.tanh_() if in_place else activation(x)
+        return x
+
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """
         Q(s, ·) of every member on its own batch.
@@ -54,15 +103,17 @@ class StackedQNetwork(nn.Module):
         :param observations: shape (K, batch, obs_dim)
         :return: shape (K, batch, n_actions)
         """
-        x = observations
-        last = len(self.shapes) - 1
-        in_place = isinstance(self.activation, nn.Tanh)
-        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = th.baddbmm(bias, x, weight)
-            if i < last:
-                # baddbmm's backward does not read its output, so tanh may overwrite it: one buffer less a layer
-                x = x.tanh_() if in_place else self.activation(x)
-        return x
+        if self.head is None:
+            return self._layers(observations, 0, len(self.shapes), self.activation, after_last=False)
+        head = self.head
+        assert self.head_activation is not None
+        latent = self._layers(observations, 0, head.trunk_layers, self.activation, after_last=True)
+        scores_end = head.trunk_layers + head.stream_layers
+        scores = self._layers(latent, head.trunk_layers, scores_end, self.head_activation, after_last=False)
+        if not head.dueling:
+            return scores
+        value = self._layers(latent, scores_end, scores_end + head.stream_layers, self.head_activation, after_last=False)
+        return value + scores - scores.mean(dim=2, keepdim=True)
 
     def load_member(self, k: int, q_net: QNetwork) -> None:
         """
@@ -71,7 +122,7 @@ class StackedQNetwork(nn.Module):
         :param k: the member
         :param q_net: a network of the same architecture
         """
-        linears = [module for module in q_net.q_net if isinstance(module, nn.Linear)]
+        linears = member_linears(q_net)
         if [(linear.in_features, linear.out_features) for linear in linears] != self.shapes:
             raise ValueError(f"the network's layers {linears} do not match the fleet's {self.shapes}")
         with th.no_grad():
@@ -86,7 +137,7 @@ class StackedQNetwork(nn.Module):
         :param k: the member
         :param q_net: the destination
         """
-        linears = [module for module in q_net.q_net if isinstance(module, nn.Linear)]
+        linears = member_linears(q_net)
         with th.no_grad():
             for weight, bias, linear in zip(self.weights, self.biases, linears, strict=True):
                 linear.weight.copy_(weight[k].T)
