@@ -307,6 +307,15 @@ def test_saved_member_loads_and_predicts_identically(algo: str, policy_kwargs: d
     model.learn(100, reset_num_timesteps=False)
 
 
+def test_max_episode_steps_replaces_the_training_time_limit() -> None:
+    """H1 of the thesis study: training episodes capped at 1 000 steps instead of MountainCar's 200."""
+    fleet = Fleet("dqn", "MountainCar-v0", seeds=[0, 1], device="cpu", max_episode_steps=1_000, learning_starts=3_000)
+    fleet.learn(2_500)
+    assert [list(lengths) for lengths in fleet.logs.episode_lengths] == [[1_000, 1_000]] * 2
+    assert make_member_env("MountainCar-v0", 0.0, 1_000).spec.max_episode_steps == 1_000
+    assert fleet.member(0).get_env().envs[0].spec.max_episode_steps == 1_000
+
+
 def test_learn_offline_logs_train_offlines_names_and_syncs_the_target(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     n = 500
@@ -390,6 +399,7 @@ def test_checkpoint_of_another_fleet_is_refused(tmp_path: Path) -> None:
         (dict(seeds=[0], train_freq=(1, "episode")), "counts steps"),
         (dict(seeds=[0], learning_rate=lambda _: 1e-3), "constant `learning_rate`"),
         (dict(seeds=[True]), "non-negative integers"),
+        (dict(seeds=[0], max_episode_steps=0), "`max_episode_steps` must be a positive integer"),
     ],
 )
 def test_bad_input_is_refused_before_anything_runs(kwargs: dict, match: str, tmp_path: Path) -> None:

@@ -79,15 +79,16 @@ CHECKPOINT_VERSION = 1
 DQN_RESIDUAL_EVERY = 10
 
 
-def make_member_env(env_id: str, noise_level: float = 0.0) -> gym.Env:
+def make_member_env(env_id: str, noise_level: float = 0.0, max_episode_steps: int | None = None) -> gym.Env:
     """
     One member's environment as a single gymnasium env (for its SB3 model): ``env_id`` with its action noise.
 
     :param env_id: registered env id
     :param noise_level: probability of executing a uniformly random action
+    :param max_episode_steps: time limit replacing the registered one; ``None`` keeps it
     :return: the env
     """
-    env = gym.make(env_id)
+    env = gym.make(env_id) if max_episode_steps is None else gym.make(env_id, max_episode_steps=max_episode_steps)
     return RandomActionWrapper(env, noise_level) if noise_level > 0 else env
 
 
@@ -112,6 +113,8 @@ class Fleet:
     :param noise_level: action noise of every member (unless varied)
     :param names: one name per member (TensorBoard folders, saved files); default ``member000``, ...
     :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param max_episode_steps: the training episodes' time limit, replacing the env's registered one (``None``
+        keeps it); evaluation episodes have their own cap (:class:`~sb3_dbrm.fleet.evaluation.FleetEvaluation`)
     :param backprop: compute the gradient by hand (:mod:`sb3_dbrm.fleet.backprop`) where the architecture
         allows (tanh or ReLU MLPs): the same gradient as autograd, which ``False`` uses, with less overhead
     :param hyperparams: the SB3 class's keyword arguments
@@ -126,10 +129,15 @@ class Fleet:
         noise_level: float = 0.0,
         names: Sequence[str] | None = None,
         device: th.device | str = "auto",
+        max_episode_steps: int | None = None,
         backprop: bool = True,
         **hyperparams: Any,
     ) -> None:
         self.backprop = bool(backprop)
+        integer = isinstance(max_episode_steps, (int, np.integer)) and not isinstance(max_episode_steps, bool)
+        if max_episode_steps is not None and (not integer or max_episode_steps < 1):
+            raise ValueError(f"`max_episode_steps` must be a positive integer or None (got {max_episode_steps!r})")
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         if algo not in ALGORITHMS:
             raise ValueError(f"`algo` must be one of {tuple(ALGORITHMS)} (got {algo!r})")
         if not isinstance(env, str):
@@ -195,7 +203,8 @@ class Fleet:
         if len(self.names) != self.n_members or len(set(self.names)) != self.n_members:
             raise ValueError(f"`names` must be {self.n_members} distinct names (got {len(self.names)})")
         self._read_settings()
-        self.env = make_fleet_env(env, self.seeds, self.noise_levels)  # checks the noise levels and the action space
+        # checks the noise levels and the action space
+        self.env = make_fleet_env(env, self.seeds, self.noise_levels, self.max_episode_steps)
         self._build()
 
     @staticmethod
@@ -741,6 +750,7 @@ class Fleet:
             "noise": self.noise_levels,
             "names": self.names,
             "variants": self.variant_kwargs,
+            **({"max_episode_steps": self.max_episode_steps} if self.max_episode_steps is not None else {}),
         }
         return hashlib.sha256(json.dumps(described, sort_keys=True, default=repr).encode()).hexdigest()[:16]
 
@@ -847,7 +857,7 @@ class Fleet:
         variant, seed = self.members[k]
         model = self.algo_class(
             self.policy,
-            make_member_env(self.env_id, self.noise_levels[k]),
+            make_member_env(self.env_id, self.noise_levels[k], self.max_episode_steps),
             seed=seed,
             device=self.device,
             **self.variant_kwargs[variant],
