@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
+from sb3_dbrm.experiments import reproduce as reproduce_module
 from sb3_dbrm.experiments.reproduce import (
     EXPERIMENTS,
     FLEET_ONLINE_RATE,
@@ -22,9 +23,10 @@ from sb3_dbrm.experiments.reproduce import (
     reproduce,
 )
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
-from sb3_dbrm.experiments.runs import run_folder
+from sb3_dbrm.experiments.runs import Outcome, run_folder
 from sb3_dbrm.experiments.spec import RunConfig
 from sb3_dbrm.experiments.storage import CONFIG_FILE, DONE_FILE, atomic_write_json
+from sb3_dbrm.experiments.sweep import SweepReport
 
 
 def finish(run: RunConfig, root: Path, final: float = 100.0) -> None:
@@ -166,3 +168,40 @@ def test_fleet_rates_are_the_measured_ones_at_measured_sizes_and_between_them_el
         assert fleet_rate(FLEET_ONLINE_RATE, size) == pytest.approx(rate)
     assert FLEET_ONLINE_RATE[8] < fleet_rate(FLEET_ONLINE_RATE, 20) < FLEET_ONLINE_RATE[32]
     assert fleet_rate(FLEET_ONLINE_RATE, 1_000) == pytest.approx(FLEET_ONLINE_RATE[128])
+
+
+def _fake_sweeps(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Replace the sweep runner by one that finishes each run at once, as the real one reports them."""
+    sweeps = []
+
+    def run_sweep(spec, root, *args, display=None, on_outcome=None, **kwargs):
+        assert display is not None  # the reproduction's bars, which the sweep's own bar joins
+        sweeps.append(spec.name)
+        for run in spec.runs:
+            if not (run_folder(root, run) / DONE_FILE).exists():
+                finish(run, root)
+                on_outcome(Outcome("run", run.run_id, "done"))
+        return SweepReport([], 0, root / spec.name / "results.csv")
+
+    monkeypatch.setattr(reproduce_module, "run_sweep", run_sweep)
+    return sweeps
+
+
+def test_a_progress_bar_per_experiment_counts_its_runs_done(tmp_path, monkeypatch, capsys):
+    sweeps = _fake_sweeps(monkeypatch)
+    for run in profile_spec("onpolicy", "smoke").runs[:5]:
+        finish(run, tmp_path / "runs")
+    assert main(["onpolicy", "factors", "--profile", "smoke", "--out", str(tmp_path)]) == 0
+    assert sweeps == ["onpolicy", "factors_residual_weight", "factors_timeouts"]
+    err = capsys.readouterr().err
+    # not a terminal: the bars are drawn once, at the end: every run of each experiment done
+    assert re.search(r"onpolicy +━+ 12/12 runs", err) and re.search(r"factors +━+ 18/18 runs", err), err
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "runs done" not in report.split("## Claims", 1)[1]  # every section complete
+
+
+def test_no_progress_shows_no_bars(tmp_path, monkeypatch, capsys):
+    _fake_sweeps(monkeypatch)
+    assert main(["onpolicy", "--profile", "smoke", "--out", str(tmp_path), "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and "Planned compute" in captured.out

@@ -10,6 +10,7 @@ done" instead of verdicts.
 """
 
 import argparse
+import functools
 import inspect
 import json
 import os
@@ -24,12 +25,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import yaml
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
 from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
 from sb3_dbrm.experiments.results import collect_results, write_csv
-from sb3_dbrm.experiments.runs import dataset_folder, run_folder
+from sb3_dbrm.experiments.runs import Outcome, dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
@@ -364,8 +367,9 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
         return "  ".join(padded).rstrip()
 
     lines = [
-        f"Planned compute ({engine} engine, {parallel} tasks at a time): an estimate, at the rates measured on a 2-core",
-        'machine (README, "Fleet throughput"); evaluations and other jobs\' load not counted.',
+        f"Planned compute ({engine} engine, {parallel} task{'s' if parallel > 1 else ''} at a time): an estimate, at the"
+        " rates measured on a 2-core machine",
+        '(README, "Fleet throughput"); evaluations and the load of other jobs not counted.',
         line(header),
         *(line(row) for row in rows),
         line(total),
@@ -441,6 +445,9 @@ class Reproduction:
         self.engine, self.train = engine, train
         self.root = out / "runs"
         self.done: dict[str, tuple[int, int]] = {}  # sweep -> (finished runs, runs)
+        # a started rich display with a bar per experiment (runs done of its runs), which the sweeps advance
+        self.display: Progress | None = None
+        self.bars: dict[str, TaskID] = {}
         self.frames: dict[str, pd.DataFrame] = {}
         self.descriptions: dict[str, str] = {}
         self.seconds: dict[str, float] = {}
@@ -459,7 +466,16 @@ class Reproduction:
             spec = self.specs[name] = profile_spec(name, self.profile)
             start = time.perf_counter()
             if self.train:
-                report = run_sweep(spec, self.root, self.workers, self.executor, self.address, engine=self.engine)
+                report = run_sweep(
+                    spec,
+                    self.root,
+                    self.workers,
+                    self.executor,
+                    self.address,
+                    engine=self.engine,
+                    display=self.display,
+                    on_outcome=functools.partial(self._advance, name),
+                )
                 if report.failed:
                     raise RuntimeError(f"{name}: {len(report.failed)} runs failed: {report.failed[0].error}")
             n_done = sum(is_done(run_folder(self.root, run)) for run in spec.runs)
@@ -471,6 +487,27 @@ class Reproduction:
             # only this profile's runs: the folder may hold others' (a quick report written where thesis runs are)
             self.frames[name] = collect_results(self.root / spec.name, [run.run_id for run in spec.runs])
         return self.frames[name]
+
+    def add_bars(self, experiments: list[str]) -> None:
+        """
+        A bar per experiment on :attr:`display`: the runs of its sweeps done, of all of them.
+
+        :param experiments: names from :data:`EXPERIMENTS` (the chain MDP, with no runs, gets none)
+        """
+        assert self.display is not None
+        for experiment in experiments:
+            runs = [run for name in experiment_sweeps(experiment) for run in profile_spec(name, self.profile).runs]
+            if runs:
+                n_done = sum(is_done(run_folder(self.root, run)) for run in runs)
+                self.bars[experiment] = self.display.add_task(experiment, total=len(runs), completed=n_done)
+
+    def _advance(self, name: str, outcome: Outcome) -> None:
+        """A run of sweep ``name`` has finished: one more done on the bar of every experiment that reads it."""
+        if self.display is None or outcome.kind != "run" or outcome.status not in ("done", "skipped"):
+            return
+        for experiment, task in self.bars.items():
+            if name in experiment_sweeps(experiment):
+                self.display.advance(task)
 
     def incomplete(self, experiment: str):  # -> reports.sections.Section | None
         """
@@ -593,6 +630,7 @@ def reproduce(
     address: str | None = None,
     engine: str = DEFAULT_ENGINE,
     train: bool = True,
+    progress: bool = True,
 ) -> list:
     """
     Run the experiments and write ``REPORT.md``, the figures and ``results.csv`` (every evaluation) to ``out``.
@@ -608,6 +646,8 @@ def reproduce(
     :param address: Ray cluster address
     :param engine: ``fleet`` or ``sb3`` (see :func:`~sb3_dbrm.experiments.sweep.run_sweep`)
     :param train: run what is unfinished first; ``False`` reports on the runs finished so far, training nothing
+    :param progress: show a progress bar per experiment (runs done of its runs), the running sweep's, and a line
+        per finished task, on stderr (a terminal redraws them; other output gets the lines, then the bars once)
     :return: the sections (:class:`~sb3_dbrm.reports.sections.Section`), in order, with their claims' verdicts
     """
     from sb3_dbrm.reports.thesis import write_report
@@ -616,7 +656,13 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     job = Reproduction(out, profile, workers, executor, address, engine, train)
-    sections = [job.section(experiment) for experiment in experiments]
+    console = Console(stderr=True, quiet=not progress, soft_wrap=True)
+    columns = (TextColumn("{task.description:<8}"), BarColumn(), MofNCompleteColumn(), TextColumn("runs"))
+    with Progress(*columns, TimeElapsedColumn(), console=console, disable=not progress) as job.display:
+        if train:
+            job.add_bars(experiments)
+        sections = [job.section(experiment) for experiment in experiments]
+    job.display = None
     total = time.perf_counter() - start
     if job.frames:
         write_csv(pd.concat(job.frames.values(), ignore_index=True), out / "results.csv")
@@ -658,6 +704,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--executor", choices=EXECUTORS, default="process")
     parser.add_argument("--address", default=None, help="Ray cluster address (auto or HOST:PORT)")
     parser.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"fleet or sb3 (default: {DEFAULT_ENGINE})")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars nor per-run lines")
     parser.add_argument(
         "--report-only",
         action="store_true",
@@ -699,6 +746,7 @@ def main(argv: list[str] | None = None) -> int:
             args.address,
             args.engine,
             train=not args.report_only,
+            progress=not args.no_progress,
         )
     except SpecError as error:
         print(f"error: {error}", file=sys.stderr)

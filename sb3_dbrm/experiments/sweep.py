@@ -14,10 +14,10 @@ import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.experiments.fleet_runs import FleetGroup, execute_fleet, fleet_supports, group_runs
@@ -25,6 +25,9 @@ from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_cs
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
 from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig, SpecError, SweepSpec, load_spec
 from sb3_dbrm.experiments.storage import CONFIG_FILE, atomic_write_bytes, is_done, read_json
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 EXECUTORS = ("process", "ray")
 ENGINES = ("fleet", "sb3")
@@ -160,6 +163,8 @@ def run_sweep(
     address: str | None = None,
     progress: bool = True,
     engine: str = DEFAULT_ENGINE,
+    display: "Progress | None" = None,
+    on_outcome: Callable[[Outcome], None] | None = None,
 ) -> SweepReport:
     """
     Run the spec's unfinished runs (and the datasets they need), then write the sweep's tidy results.
@@ -172,6 +177,9 @@ def run_sweep(
     :param progress: show a progress bar over the tasks and one line per finished task
     :param engine: ``fleet`` (the runs that can share a fleet train together, one fleet per task) or ``sb3`` (one
         SB3 model per run and task); runs the fleet does not support train as SB3 models either way
+    :param display: a started ``rich`` progress display to show this sweep's bar and lines in, and to take the bar
+        out of when done (the caller's, with bars of its own); ``None``: a display of its own, shown if ``progress``
+    :param on_outcome: called with each task's outcome (a fleet's: one per run) as it comes
     :return: the report
     """
     from rich.console import Console
@@ -196,7 +204,7 @@ def run_sweep(
     needed = {run.dataset.dataset_id: run.dataset for run in pending_runs if run.dataset is not None}
     pending_datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
 
-    console = Console(stderr=True, quiet=not progress, soft_wrap=True)
+    console = display.console if display is not None else Console(stderr=True, quiet=not progress, soft_wrap=True)
     console.print(
         f"sweep {spec.name}: {len(spec.runs)} runs, {n_skipped} finished before, {len(pending_runs)} to run"
         + (f", {len(pending_datasets)} datasets to collect" if pending_datasets else "")
@@ -208,7 +216,11 @@ def run_sweep(
     with (
         # nothing to run: no pool (nor Ray) to start
         _executor(executor if n_tasks else "process", min(workers, max(n_tasks, 1)), address) as pool_map,
-        Progress(*columns, console=console, transient=False, disable=not progress) as bar,
+        (
+            Progress(*columns, console=console, transient=False, disable=not progress)
+            if display is None
+            else nullcontext(display)
+        ) as bar,
     ):
         task = bar.add_task(spec.name, total=n_tasks)
 
@@ -218,6 +230,8 @@ def run_sweep(
                     outcomes.append(outcome)
                     bar.advance(task)
                     bar.console.print(f"[{len(outcomes)}/{n_tasks}] {_describe(outcome)}")
+                    if on_outcome is not None:
+                        on_outcome(outcome)
 
         # Datasets first: the runs that share one then start together instead of waiting on its lock
         record(pool_map(execute_dataset, pending_datasets, root))
@@ -232,6 +246,8 @@ def run_sweep(
         # the fleets first: the largest tasks, so that the single runs fill the workers' gaps after them
         record(pool_map(execute_fleet, group_runs(fleet_runs), root))
         record(pool_map(execute_run, [run for run in runnable if run not in fleet_runs], root))
+        if display is not None:  # the caller's display goes on without this sweep's bar
+            bar.remove_task(task)
 
     results_path = sweep_folder / RESULTS_FILE
     write_csv(collect_results(sweep_folder, [run.run_id for run in spec.runs]), results_path)
