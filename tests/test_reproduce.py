@@ -21,7 +21,13 @@ FINAL = {  # (env, algo) -> final return: DBRM wins CartPole, ties Acrobot, lose
 }
 
 
-def _grid(final: dict, residual: dict, extra: dict | None = None, seeds: int = 4, noise_level: float = 0.0) -> pd.DataFrame:
+# the claims decide from 10 runs per group (claims.MIN_SEEDS, the thesis profile's seeds); fewer are underpowered
+SEEDS = 10
+
+
+def _grid(
+    final: dict, residual: dict, extra: dict | None = None, seeds: int = SEEDS, noise_level: float = 0.0
+) -> pd.DataFrame:
     rng = np.random.default_rng(0)
     rows = []
     for (env, algo), value in final.items():
@@ -61,7 +67,7 @@ def test_onpolicy_claims_and_figure(tmp_path):
     assert verdicts["DBRM compares favorably to Q-learning on MountainCar-v0 on-policy"] == NOT_REPRODUCED
     assert verdicts["DBRM reaches a lower L_D(f;f) than Q-learning"] == REPRODUCED
     assert (tmp_path / "fig4_1_onpolicy.png").stat().st_size > 20_000
-    assert "| CartPole-v1 | dbrm | 4 |" in section.markdown
+    assert f"| CartPole-v1 | dbrm | {SEEDS} |" in section.markdown
 
 
 def test_lower_residual_claim_fails_when_dqn_is_lower(tmp_path):
@@ -103,7 +109,7 @@ def test_drift_claims(tmp_path):
     scale = {"a": 0.01, "b": 0.5, "c": 2.0, "d": 0.02}
     rows = [
         dict(seed=seed, restart=restart, t=t, kind=kind, delta=rng.normal(0, scale[kind]))
-        for seed in range(3)
+        for seed in range(SEEDS)
         for restart in range(4)
         for t in range(20)
         for kind in scale
@@ -219,7 +225,8 @@ def _report_section(report: str, title: str) -> str:
 
 def _claim_row(report: str, claim: str) -> str:
     (row,) = [line for line in report.splitlines() if line.startswith(f"| {claim}")]
-    assert re.search(r"\| \*\*(reproduced|not reproduced|inconclusive)\*\* \|", row), row
+    # the smoke profile's 2 seeds are too few to decide: underpowered (claims.MIN_SEEDS)
+    assert re.search(r"\| \*\*(reproduced|not reproduced|inconclusive|underpowered)\*\* \|", row), row
     return row
 
 
@@ -286,7 +293,7 @@ def test_factors_section_end_to_end(tmp_path, capsys):
 
 
 def _factor_runs(values: dict[str, float], sweep: str, extra: dict | None = None) -> pd.DataFrame:
-    # one DBRM variant on MountainCar, 4 seeds: final return, then the diagnostics in the last row
+    # one DBRM variant on MountainCar, 10 seeds: final return (plus the seed), then the diagnostics in the last row
     frame = _grid({("MountainCar-v0", "dbrm"): 0.0}, RESIDUAL, extra).assign(sweep=sweep)
     frame["mc_return"] = frame["seed"].map(lambda seed: values["return"] + seed)
     frame["terminations"] = frame["timestep"] // 1000 * values["successes"]
@@ -325,6 +332,6 @@ def test_factor_study_labels_variants_judges_them_against_dbrm_and_renders(tmp_p
     # CartPole is not in the factor sweeps; each variant's row: per-seed successes and the final diagnostics
     assert "CartPole" not in section.markdown
     row = next(line for line in section.markdown.splitlines() if "semi-gradient" in line)
-    assert "| 4 | -118.5 [" in row and "| 150, 150, 150, 150 | -60 | -62 | 0.6 |" in row
+    assert f"| {SEEDS} | -115.5 [" in row and "| " + ", ".join(["150"] * SEEDS) + " | -60 | -62 | 0.6 |" in row
     assert sum("| MountainCar-v0 |" in line for line in section.markdown.splitlines()) == 5  # DQN, β = 1, 0, 0.5, timeouts
     assert (tmp_path / "factors.png").stat().st_size > 20_000
