@@ -153,3 +153,26 @@ def test_killed_fleet_sweep_resumes_to_the_same_results(tmp_path: Path) -> None:
     straight = pd.read_csv(tmp_path / "straight" / "tiny" / "results.csv")
     resumed = pd.read_csv(tmp_path / "killed" / "tiny" / "results.csv")
     pd.testing.assert_frame_equal(straight, resumed)
+
+
+@pytest.mark.parametrize("engine", ["sb3", "fleet"])
+def test_both_engines_replace_the_training_time_limit(engine: str, tmp_path: Path) -> None:
+    from sb3_dbrm.experiments.results import read_scalars
+
+    # an untrained agent never reaches MountainCar's goal: every training episode runs to the time limit
+    raw = spec(n_timesteps=600, grid={"algo": ["dqn", "dbrm"], "env": ["MountainCar-v0"], "seed": [0]}, max_episode_steps=250)
+    report = run_sweep(parse_spec(raw), tmp_path, workers=1, progress=False, engine=engine)
+    assert [outcome.status for outcome in report.outcomes] == ["done", "done"]
+    for folder in (tmp_path / "tiny").glob("*_seed0"):
+        assert json.loads((folder / "config.json").read_text())["max_episode_steps"] == 250
+        scalars = read_scalars(folder / "tb")
+        lengths = scalars.loc[scalars["tag"] == "rollout/ep_len_mean", "value"]
+        assert len(lengths) and set(lengths) == {250.0}, folder.name  # not MountainCar's registered 200
+    # evaluation keeps its own cap (1 000 steps, on top of the env's registered 200)
+    assert set(pd.read_csv(report.results_path)["ep_length"]) == {200.0}
+
+
+def test_runs_with_another_time_limit_train_in_another_fleet() -> None:
+    runs = [run for limit in (None, 250) for run in parse_spec(spec(max_episode_steps=limit)).runs if run.algo == "dbrm"]
+    groups = group_runs(runs)
+    assert len(groups) == 2 and {group.runs[0].max_episode_steps for group in groups} == {None, 250}

@@ -2,11 +2,11 @@
 The sweep's runs on the fleet engine: the grid's runs that can share a fleet train together in one process.
 
 Runs share a fleet when they differ only in their seed and in the fleet's per-member keys (noise level, ``p``,
-``residual_weight``, ``learning_rate``): same sweep, mode, algorithm, environment, run length, evaluation
-protocol and other hyperparameters. A group whose runs form a full grid of variants × seeds is one fleet;
-otherwise each variant is a fleet of its seeds. Every run keeps its own folder, written as
-:mod:`sb3_dbrm.experiments.runs` writes it (config, TensorBoard, evaluations, model, tidy results, done
-marker last), so reports, resumption and ``--engine sb3`` read and mix them alike. A fleet holds the locks
+``residual_weight``, ``learning_rate``): same sweep, mode, algorithm, environment, run length, training
+episodes' time limit, evaluation protocol and other hyperparameters. A group whose runs form a full grid of
+variants × seeds is one fleet; otherwise each variant is a fleet of its seeds. Every run keeps its own folder,
+written as :mod:`sb3_dbrm.experiments.runs` writes it (config, TensorBoard, evaluations, model, tidy results,
+done marker last), so reports, resumption and ``--engine sb3`` read and mix them alike. A fleet holds the locks
 of all its runs' folders while it trains and checkpoints under ``<root>/<sweep>/.fleets/<group>``: a killed
 sweep restarted with the same command resumes each fleet from its last checkpoint, which is deleted once
 every run of the fleet is marked done.
@@ -89,6 +89,7 @@ def _shared_key(run: RunConfig) -> str:
         "algo": run.algo,
         "env": run.env_id,
         "n_timesteps": run.n_timesteps,
+        "max_episode_steps": run.max_episode_steps,
         "hyperparams": hyperparams,
         "eval": (run.n_evals, run.eval_episodes, run.eval_epsilon, run.eval_max_episode_steps, run.eval_replace_time_limit),
     }
@@ -194,6 +195,7 @@ def _train_fleet(group: FleetGroup, root: str, folders: list[Path], checkpoint_d
         noise_level=0.0 if "noise_level" in group.vary else first.noise_level,
         names=[run.run_id for run in group.runs],
         device="cpu",
+        max_episode_steps=first.max_episode_steps,
         **kwargs,
     )
     evaluation = FleetEvaluation(
@@ -227,7 +229,9 @@ def _train_fleet(group: FleetGroup, root: str, folders: list[Path], checkpoint_d
     for member, (run, folder) in enumerate(zip(group.runs, folders, strict=True)):
         model = fleet.member(member)
         atomic_save_model(model, folder / "model.zip")
-        calibration = value_calibration(model, make_env(run.env_id, run.noise_level), n_episodes=10, seed=10_000 * run.seed)
+        # mc0 in the training episodes' env, as the SB3 engine measures it
+        calibration_env = make_env(run.env_id, run.noise_level, run.max_episode_steps)
+        calibration = value_calibration(model, calibration_env, n_episodes=10, seed=10_000 * run.seed)
         diagnostics[member].update(q0=calibration.q0, mc0=calibration.mc0)
         terminations = fleet.terminations[member] if run.mode == "online" else None
         rows = tidy_rows(run, evaluation.evaluations[member], fleet.logs.frame(member), terminations, diagnostics[member])

@@ -26,8 +26,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_dbrm import DSBRM
 from sb3_dbrm.callbacks import BellmanResidualCallback, TerminationCounter, ThesisEvalCallback
 from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
+from sb3_dbrm.common.heads import QHeadPolicy
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
-from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, activation_from_name
+from sb3_dbrm.experiments.spec import ALGORITHMS, HEAD_KWARGS, DatasetConfig, RunConfig, activation_from_name
 from sb3_dbrm.experiments.storage import (
     CONFIG_FILE,
     DONE_FILE,
@@ -111,8 +112,9 @@ def model_kwargs(hyperparams: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     policy = kwargs.pop("policy", "MlpPolicy")
     if "policy_kwargs" in kwargs:
         policy_kwargs = dict(kwargs["policy_kwargs"])
-        if "activation_fn" in policy_kwargs:
-            policy_kwargs["activation_fn"] = activation_from_name(str(policy_kwargs["activation_fn"]))
+        for name in ("activation_fn", "head_activation_fn"):
+            if name in policy_kwargs:
+                policy_kwargs[name] = activation_from_name(str(policy_kwargs[name]))
         kwargs["policy_kwargs"] = policy_kwargs
     if isinstance(kwargs.get("train_freq"), list):
         kwargs["train_freq"] = tuple(kwargs["train_freq"])
@@ -120,7 +122,13 @@ def model_kwargs(hyperparams: dict[str, Any]) -> tuple[str, dict[str, Any]]:
 
 
 def build_model(
-    algo: str, hyperparams: dict[str, Any], env_id: str, noise_level: float, seed: int, tensorboard_log: Path
+    algo: str,
+    hyperparams: dict[str, Any],
+    env_id: str,
+    noise_level: float,
+    seed: int,
+    tensorboard_log: Path,
+    max_episode_steps: int | None = None,
 ) -> DQN:
     """
     The algorithm of a run, on a single seeded (Monitor-wrapped) environment.
@@ -131,11 +139,15 @@ def build_model(
     :param noise_level: transition noise
     :param seed: seed of the model and its environment
     :param tensorboard_log: TensorBoard folder
+    :param max_episode_steps: the training episodes' time limit, replacing the env's (``None``: keep it)
     :return: the model
     """
     policy, kwargs = model_kwargs(hyperparams)
+    if algo == "dqn" and policy == "MlpPolicy" and set(kwargs.get("policy_kwargs") or {}) & set(HEAD_KWARGS):
+        policy = QHeadPolicy  # SB3's DQN MlpPolicy has no Q-head options; QHeadPolicy is that policy with them
     double_sample = issubclass(ALGORITHMS[algo], DSBRM)  # inside Monitor, which make_vec_env adds
-    env = make_vec_env(functools.partial(make_env, env_id, noise_level, double_sample=double_sample), n_envs=1, seed=seed)
+    factory = functools.partial(make_env, env_id, noise_level, max_episode_steps, double_sample=double_sample)
+    env = make_vec_env(factory, n_envs=1, seed=seed)
     return ALGORITHMS[algo](policy, env, seed=seed, tensorboard_log=str(tensorboard_log), verbose=0, **kwargs)
 
 
@@ -204,7 +216,7 @@ def load_dataset(dataset: DatasetConfig, root: str) -> TransitionDataset:
 
 
 def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
-    model = build_model(run.algo, run.hyperparams, run.env_id, run.noise_level, run.seed, folder / "tb")
+    model = build_model(run.algo, run.hyperparams, run.env_id, run.noise_level, run.seed, folder / "tb", run.max_episode_steps)
     eval_env = functools.partial(
         make_env, run.env_id, run.noise_level, run.eval_max_episode_steps if run.eval_replace_time_limit else None
     )
@@ -237,7 +249,9 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
     evaluation.evaluator.close()  # type: ignore[union-attr]
     model.logger.close()
     atomic_save_model(model, folder / "model.zip")
-    calibration = value_calibration(model, make_env(run.env_id, run.noise_level), n_episodes=10, seed=10_000 * run.seed)
+    # mc0 in the training episodes' env: the returns the values were learned from
+    calibration_env = make_env(run.env_id, run.noise_level, run.max_episode_steps)
+    calibration = value_calibration(model, calibration_env, n_episodes=10, seed=10_000 * run.seed)
     diagnostics.update(q0=calibration.q0, mc0=calibration.mc0)
     rows = tidy_rows(run, evaluation.evaluations, folder / "tb", terminations=terminations, diagnostics=diagnostics)
     write_csv(rows, folder / "results.csv")

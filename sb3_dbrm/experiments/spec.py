@@ -26,10 +26,20 @@ from gymnasium import spaces
 from stable_baselines3 import DQN
 from torch import nn
 
-from sb3_dbrm import DBRM, DSBRM, PNormDBRM  # importing sb3_dbrm registers its environments
+from sb3_dbrm import DBRM, DSBRM, DoubleDQN, PNormDBRM  # importing sb3_dbrm registers its environments
 from sb3_dbrm.common.checks import check_dqn_params
+from sb3_dbrm.common.heads import HEAD_INITS
 
-ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM, "dsbrm": DSBRM}
+ALGORITHMS: dict[str, type[DQN]] = {
+    "dqn": DQN,
+    "dbrm": DBRM,
+    "pnorm_dbrm": PNormDBRM,
+    "dsbrm": DSBRM,
+    "double_dqn": DoubleDQN,
+}
+# policy_kwargs of the Q-head (sb3_dbrm.common.heads): SB3's DQN takes them through QHeadPolicy, which the SB3
+# engine then builds; the other algorithms' MlpPolicy takes them itself
+HEAD_KWARGS = ("dueling", "head_net_arch", "head_activation_fn", "head_init")
 MODES = ("online", "offline")
 DATASET_POLICIES = ("learning", "trained")
 GRID_KEYS = ("algo", "env", "noise_level", "seed")
@@ -44,6 +54,7 @@ TOP_LEVEL_DEFAULTS: dict[str, Any] = {
     "eval_epsilon": 0.02,
     "eval_max_episode_steps": 1_000,
     "eval_replace_time_limit": False,
+    "max_episode_steps": None,  # the training episodes' time limit; default: the env's registered one
     "grid": None,  # required
     "hyperparams": {},
     "dataset": None,  # required in offline mode
@@ -133,6 +144,8 @@ class RunConfig:
     :param n_timesteps: environment steps (online) or gradient steps (offline)
     :param hyperparams: the algorithm's keyword arguments (the spec's, with the grid's extra keys)
     :param extra: the grid's extra keys for this run (hyperparameters swept over, e.g. ``p``)
+    :param max_episode_steps: the training episodes' time limit, replacing the env's registered one (``None``:
+        keep it); evaluation episodes have their own cap, ``eval_max_episode_steps``
     :param n_evals: evaluations over the run
     :param eval_episodes: episodes per evaluation
     :param eval_epsilon: random-action probability during evaluation
@@ -150,6 +163,7 @@ class RunConfig:
     n_timesteps: int
     hyperparams: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
+    max_episode_steps: int | None = None
     n_evals: int = 11
     eval_episodes: int = 100
     eval_epsilon: float = 0.02
@@ -170,8 +184,12 @@ class RunConfig:
         return _safe("_".join(parts))
 
     def to_dict(self) -> dict[str, Any]:
-        """The configuration as a JSON-serializable dict."""
-        return asdict(self)
+        """The configuration as a JSON-serializable dict (``max_episode_steps`` only when set)."""
+        config = asdict(self)
+        # the config.json of runs made before the key existed, which the runner compares, has no such entry
+        if config["max_episode_steps"] is None:
+            del config["max_episode_steps"]
+        return config
 
 
 @dataclass(frozen=True)
@@ -277,20 +295,38 @@ def activation_from_name(name: str) -> type[nn.Module]:
     raise KeyError(name)
 
 
-def _check_policy_kwargs(value: Any, key: str) -> None:
-    value = _mapping(value, key)
-    if "net_arch" in value:
-        net_arch = value["net_arch"]
-        if not isinstance(net_arch, list) or not all(_is_int(width) and width > 0 for width in net_arch):
-            raise SpecError(f"{key}.net_arch: expected a list of positive integers, got {net_arch!r}")
-    if "activation_fn" in value:
-        try:
-            activation_from_name(str(value["activation_fn"]))
-        except KeyError:
-            names = sorted(name for name in nn.modules.activation.__all__)
-            raise SpecError(
-                f"{key}.activation_fn: unknown activation {value['activation_fn']!r}; allowed values: {', '.join(names)}"
-            ) from None
+def _check_activation(value: Any, key: str) -> None:
+    try:
+        activation_from_name(str(value))
+    except KeyError:
+        names = sorted(name for name in nn.modules.activation.__all__)
+        raise SpecError(f"{key}: unknown activation {value!r}; allowed values: {', '.join(names)}") from None
+
+
+def _check_widths(value: Any, key: str) -> None:
+    if not isinstance(value, list) or not all(_is_int(width) and width > 0 for width in value):
+        raise SpecError(f"{key}: expected a list of positive integers, got {value!r}")
+
+
+def _check_policy_kwargs(algo: str, hyperparams: dict[str, Any], key: str) -> None:
+    value = _mapping(hyperparams["policy_kwargs"], key)
+    for name in ("net_arch", "head_net_arch"):
+        if name in value:
+            _check_widths(value[name], f"{key}.{name}")
+    for name in ("activation_fn", "head_activation_fn"):
+        if name in value:
+            _check_activation(value[name], f"{key}.{name}")
+    if "dueling" in value and not isinstance(value["dueling"], bool):
+        raise SpecError(f"{key}.dueling: expected true or false, got {value['dueling']!r}")
+    if "head_init" in value and value["head_init"] not in HEAD_INITS:
+        allowed = ", ".join(HEAD_INITS)
+        raise SpecError(f"{key}.head_init: unknown initialization {value['head_init']!r}; allowed values: {allowed}")
+    head = [name for name in HEAD_KWARGS if name in value]
+    if algo == "dqn" and head and hyperparams.get("policy", "MlpPolicy") != "MlpPolicy":
+        raise SpecError(
+            f"{key}.{head[0]}: for dqn the Q-head options need policy MlpPolicy (the runner builds QHeadPolicy),"
+            f" got policy {hyperparams['policy']!r}"
+        )
 
 
 def _check_hyperparams(algo: str, hyperparams: Any, key: str) -> dict[str, Any]:
@@ -301,7 +337,7 @@ def _check_hyperparams(algo: str, hyperparams: Any, key: str) -> dict[str, Any]:
         if name not in allowed:
             raise SpecError(f"{key}: unknown hyperparameter {name!r} for {algo}; allowed keys: {', '.join(allowed)}")
         if name == "policy_kwargs":
-            _check_policy_kwargs(value, f"{key}.policy_kwargs")
+            _check_policy_kwargs(algo, hyperparams, f"{key}.policy_kwargs")
         elif name == "policy":
             if not isinstance(value, str):
                 raise SpecError(f"{key}.policy: expected a policy name such as MlpPolicy, got {value!r}")
@@ -420,6 +456,11 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
         raise SpecError(f"eval_replace_time_limit: expected true or false, got {replace_time_limit!r}")
     if replace_time_limit and eval_max_steps is None:
         raise SpecError("eval_replace_time_limit: needs eval_max_episode_steps")
+    max_steps = spec["max_episode_steps"]
+    if max_steps is not None:
+        _positive_int(max_steps, "max_episode_steps")
+        if mode == "offline":
+            raise SpecError("max_episode_steps: only for mode: online (offline runs train on a dataset, not in episodes)")
 
     # The grid
     if spec["grid"] is None:
@@ -505,6 +546,7 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
                 n_timesteps=timesteps[env_id],
                 hyperparams={**hyperparams.get(algo, {}), **extra},
                 extra=extra,
+                max_episode_steps=max_steps,
                 n_evals=n_evals,
                 eval_episodes=eval_episodes,
                 eval_epsilon=eval_epsilon,
