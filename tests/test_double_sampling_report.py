@@ -15,7 +15,7 @@ MAIN, SUPPORT = (
 )
 
 
-def _finals(returns: dict[tuple[str, str, float], float], seeds: int = 5) -> pd.DataFrame:
+def _finals(returns: dict[tuple[str, str, float], float], seeds: int = 10) -> pd.DataFrame:
     """One final evaluation per (env, algo, noise level, seed), the return given plus a little seed noise."""
     rng = np.random.default_rng(0)
     rows = [

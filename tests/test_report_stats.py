@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, all_of, below, greater, not_worse
+# the claim rules (greater, not_worse, below, all_of) are tested in tests/test_claims.py
+from sb3_dbrm.reports.claims import REPRODUCED
 from sb3_dbrm.reports.stats import difference_ci, mean_ci
 
 
@@ -35,40 +36,6 @@ def test_constant_values_give_a_point_interval():
 def test_difference_ci_sign():
     interval = difference_ci([10.0, 11.0, 12.0, 10.5], [1.0, 2.0, 1.5, 0.5])
     assert interval.low > 0 and interval.mean == pytest.approx(9.625)
-
-
-@pytest.mark.parametrize(
-    "a,b,expected",
-    [
-        ([500, 490, 480, 495], [200, 250, 180, 220], REPRODUCED),
-        ([200, 250, 180, 220], [500, 490, 480, 495], NOT_REPRODUCED),
-        ([300, 100, 500, 200], [250, 300, 150, 350], INCONCLUSIVE),
-        ([300], [100, 200], INCONCLUSIVE),
-    ],
-)
-def test_greater(a, b, expected):
-    assert greater("A beats B", a, b, ("A", "B")).verdict == expected
-
-
-def test_not_worse_uses_the_margin():
-    a, b = [-105.0, -110.0, -108.0], [-100.0, -101.0, -99.0]
-    assert not_worse("A as good as B", a, b, margin=20, names=("A", "B")).verdict == REPRODUCED
-    assert not_worse("A as good as B", a, b, margin=2, names=("A", "B")).verdict == NOT_REPRODUCED
-
-
-def test_below():
-    assert below("breaks down", [-500, -499, -500], -400, "DBRM").verdict == REPRODUCED
-    assert below("breaks down", [-100, -120, -90], -400, "DBRM").verdict == NOT_REPRODUCED
-    assert below("breaks down", [-500, -100, -450, -300], -400, "DBRM").verdict == INCONCLUSIVE
-
-
-def test_all_of():
-    yes = below("x", [1.0, 1.0], 2.0, "g")
-    no = below("x", [3.0, 3.0], 2.0, "g")
-    maybe = below("x", [1.0, 3.0], 2.0, "g")
-    assert all_of("both", [yes, yes], "both parts").verdict == REPRODUCED
-    assert all_of("both", [yes, no], "both parts").verdict == NOT_REPRODUCED
-    assert all_of("both", [yes, maybe], "both parts").verdict == INCONCLUSIVE
 
 
 def test_chain_report_reproduces_the_drift_and_renders(tmp_path):
