@@ -1,7 +1,8 @@
 """
 What the report's sections share: the :class:`Section` itself and its heading, the key of a run, its final
-evaluation, the diagnostics table of the final models (the on-policy section and the factor study both show it)
-and the section of an experiment whose runs are not all done.
+evaluation, the diagnostics table of the final models (the on-policy section and the factor study both show it),
+the margins of the "as good as" claims (the thesis's and the factor study's) and the section of an experiment whose
+runs are not all done.
 
 A run is identified by its sweep and its ``run_id`` together (:data:`RUN_KEY`), the path of its folder under the
 output root: the same ``run_id`` names runs of different sweeps (``dbrm_Acrobot-v1_noise0.0_seed0`` is a run of
@@ -14,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict
-from sb3_dbrm.reports.stats import mean_ci
+from sb3_dbrm.reports.stats import iqm, mean_ci
 
 # the columns that identify one run in the tidy results: its sweep's folder and its own folder in it
 RUN_KEY = ("sweep", "run_id")
@@ -29,6 +30,8 @@ TITLES = {
     "factors": "Factor study: why DBRM fails on Acrobot and MountainCar",
 }
 DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
+# "As good as": within 10% of the env's range of returns (CartPole 0..500, Acrobot -500..0, MountainCar -200..0)
+MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
 
 
 @dataclass
@@ -91,7 +94,8 @@ def incomplete_section(title: str, n_done: int, n_runs: int, detail: str = "") -
 
 def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "variant")) -> str:
     """
-    Markdown: per group, the final MC return [95% CI], terminated training episodes, q0, mc0 and action gap.
+    Markdown: per group, the final MC return (mean [95% CI] and IQM), terminated training episodes, q0, mc0 and
+    action gap.
 
     :param frame: tidy results with the diagnostics columns (``terminations``, ``q0``, ``mc0``, ``action_gap``)
     :param by: the grouping columns
@@ -102,17 +106,17 @@ def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "varian
     lines = [
         "| "
         + " | ".join(by)
-        + " | seeds | final MC return | terminated training episodes (per seed) | q0 | mc0 | action gap |",
-        "|" + "---|" * len(by) + "---:|---|---|---:|---:|---:|",
+        + " | seeds | final MC return | IQM | terminated training episodes (per seed) | q0 | mc0 | action gap |",
+        "|" + "---|" * len(by) + "---:|---|---:|---|---:|---:|---:|",
     ]
-    for key, group in rows.sort_values("seed").groupby(list(by), sort=True):
+    for key, group in rows.sort_values("seed").groupby(list(by), sort=True, observed=True):
         keys = key if isinstance(key, tuple) else (key,)
         per_seed = ", ".join("n/a" if np.isnan(value) else f"{value:.0f}" for value in group["terminations"])
         cells = [f"{group[column].mean():.3g}" for column in ("q0", "mc0", "action_gap")]
         lines.append(
             "| "
             + " | ".join(map(str, keys))
-            + f" | {len(group)} | {mean_ci(group['mc_return'])} | {per_seed} | "
+            + f" | {len(group)} | {mean_ci(group['mc_return'])} | {iqm(group['mc_return']):.4g} | {per_seed} | "
             + " | ".join(cells)
             + " |"
         )

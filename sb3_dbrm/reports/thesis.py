@@ -8,12 +8,10 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
-from sb3_dbrm.reports.sections import TITLES, Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import MARGINS, TITLES, Section, diagnostics_table, final_rows
 from sb3_dbrm.reports.stats import mean_ci
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
-# "As good as": within 10% of the env's range of returns (CartPole 0..500, Acrobot -500..0, MountainCar -200..0)
-MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
 # "Breaks down" / "fails": a mean final return below 80% of the way from the best to the worst return
 BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
