@@ -7,9 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_dbrm.experiments.reproduce import PROFILES, main, profile_spec
+from sb3_dbrm.experiments.reproduce import NEEDS, PROFILES, main, profile_spec, setting_changes
+from sb3_dbrm.experiments.spec import parse_spec
 from sb3_dbrm.reports import thesis
-from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
+from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, UNDERPOWERED
 
 FINAL = {  # (env, algo) -> final return: DBRM wins CartPole, ties Acrobot, loses MountainCar
     ("CartPole-v1", "dbrm"): 480.0,
@@ -127,12 +128,15 @@ def test_report_lists_every_claim(tmp_path):
     assert "![On-policy (Fig. 4.1)](fig4_1_onpolicy.png)" in text
 
 
-@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "noise_envs", "offline", "pnorm", "factors", "timeouts"])
+FACTOR_SWEEPS = NEEDS["factors"][1:]  # factors, timeouts, time_limit, exploration, deepq_head
+
+
+@pytest.mark.parametrize("experiment", ["onpolicy", "noise", "noise_envs", "offline", "pnorm", *FACTOR_SWEEPS])
 @pytest.mark.parametrize("profile", list(PROFILES))
 def test_every_profile_builds_valid_specs(experiment, profile):
     spec = profile_spec(experiment, profile)
     seeds = {"thesis": set(range(10)), "quick": {0, 1, 2}, "smoke": {0, 1}}[profile]
-    if experiment in ("factors", "timeouts") and profile == "quick":
+    if experiment in FACTOR_SWEEPS and profile == "quick":
         seeds = {0, 1}
     assert {run.seed for run in spec.runs} == seeds
     # one run per point of the grid, each seed with the same runs
@@ -140,17 +144,51 @@ def test_every_profile_builds_valid_specs(experiment, profile):
     assert len(spec.runs) == len(seeds) * len(per_seed[0]) and len({tuple(runs) for runs in per_seed.values()}) == 1
 
 
-def test_factor_sweeps_change_one_thing_from_the_onpolicy_dbrm():
-    onpolicy = {(run.env_id, run.seed): run for run in profile_spec("onpolicy", "thesis").runs if run.algo == "dbrm"}
-    changed = {"factors": {"residual_weight"}, "timeouts": {"replay_buffer_kwargs"}}
-    for experiment, keys in changed.items():
-        for run in profile_spec(experiment, "thesis").runs:
-            base = onpolicy[(run.env_id, run.seed)]
-            assert (run.n_timesteps, run.n_evals, run.eval_episodes) == (base.n_timesteps, base.n_evals, base.eval_episodes)
-            assert set(run.hyperparams) ^ set(base.hyperparams) == keys
-    assert {run.hyperparams["residual_weight"] for run in profile_spec("factors", "thesis").runs} == {0.0, 0.5}
-    timeouts = profile_spec("timeouts", "thesis").runs[0].hyperparams["replay_buffer_kwargs"]
-    assert timeouts == {"handle_timeout_termination": False}
+def test_factor_sweeps_change_one_thing_from_the_thesis_settings():
+    onpolicy = profile_spec("onpolicy", "thesis")
+    head = {"dueling": True, "head_net_arch": [256], "head_activation_fn": "relu", "head_init": "glorot"}
+    schedule = {"exploration_fraction": [("1", "0.1")], "exploration_initial_eps": [("0.1", "1")]}
+    expected = {
+        "factors": {"dbrm": {"residual_weight": [("1", "0"), ("1", "0.25"), ("1", "0.5"), ("1", "0.75")]}},
+        "timeouts": {"dbrm": {"replay_buffer_kwargs.handle_timeout_termination": [(None, "false")]}},
+        "time_limit": {algo: {"max_episode_steps": [("500", "1000"), ("200", "1000")]} for algo in ("dqn", "dbrm")},
+        "exploration": {algo: schedule for algo in ("dqn", "dbrm")},
+        "deepq_head": {
+            "double_dqn": {
+                "algorithm": [("DQN", "DoubleDQN")],
+                **{f"policy_kwargs.{key}": [(None, json.dumps(value).strip('"'))] for key, value in head.items()},
+            },
+            "dbrm": {
+                "policy_kwargs.net_arch": [(None, "[64, 64]")],
+                "policy_kwargs.activation_fn": [(None, "tanh")],
+                **{f"policy_kwargs.{key}": [(None, json.dumps(value).strip('"'))] for key, value in head.items()},
+            },
+        },
+    }
+    for experiment in FACTOR_SWEEPS:
+        spec = profile_spec(experiment, "thesis")
+        assert {(run.env_id, run.seed) for run in spec.runs} == {
+            (env, seed) for env in ("Acrobot-v1", "MountainCar-v0") for seed in range(10)
+        }
+        for run in spec.runs:
+            assert (run.n_timesteps, run.n_evals, run.eval_episodes, run.eval_max_episode_steps) == (60_000, 11, 100, 1_000)
+        assert setting_changes(onpolicy, spec) == expected[experiment], experiment
+    # H3's Double DQN: the on-policy DQN's settings and the head; the β = 0 and 0.5 runs keep their ids
+    (dqn,) = {json.dumps(run.hyperparams) for run in onpolicy.runs if run.algo == "dqn"}
+    (double,) = {json.dumps(run.hyperparams) for run in profile_spec("deepq_head", "thesis").runs if run.algo == "double_dqn"}
+    assert json.loads(double) == dict(json.loads(dqn), policy_kwargs={**json.loads(dqn)["policy_kwargs"], **head})
+    ids = {run.run_id for run in profile_spec("factors", "thesis").runs}
+    assert {
+        "dbrm_Acrobot-v1_noise0.0_seed0_residual_weight0.0",
+        "dbrm_MountainCar-v0_noise0.0_seed9_residual_weight0.5",
+    } <= ids
+
+
+def test_setting_changes_say_what_the_spec_that_ran_says():
+    onpolicy = profile_spec("onpolicy", "thesis")
+    raw = profile_spec("time_limit", "thesis").raw
+    changed = setting_changes(onpolicy, parse_spec(dict(raw, max_episode_steps=2_000)))
+    assert changed["dbrm"] == {"max_episode_steps": [("500", "2000"), ("200", "2000")]}
 
 
 def test_quick_profile_keeps_the_thesis_settings():
@@ -268,33 +306,51 @@ def test_pnorm_section_end_to_end(tmp_path, capsys):
     assert len(list((tmp_path / "runs" / "datasets").glob("*/dataset.npz"))) == 2
 
 
+def _env_table(markdown: str, env: str) -> list[str]:
+    """The rows of the factor study's table of one env."""
+    table = markdown.split(f"**{env}**\n", 1)[1].lstrip("\n").split("\n\n", 1)[0]
+    return table.splitlines()[2:]
+
+
 @pytest.mark.slow
 def test_factors_section_end_to_end(tmp_path, capsys):
-    # the on-policy DBRM and DQN against β = 0, β = 0.5 and timeouts terminal on MountainCar, 2 seeds, 300 steps
+    # the thesis settings of DQN and DBRM, H1 to H3 for both arms, β and timeouts terminal on MountainCar, 2 seeds,
+    # 300 steps each
     assert main(["factors", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
     out = capsys.readouterr().out
     report = (tmp_path / "REPORT.md").read_text()
     claims = [
-        "(factor study, not a thesis claim) DBRM (β = 0, semi-gradient) ends above DBRM (β = 1) on MountainCar-v0",
-        "(factor study, not a thesis claim) DBRM (β = 0.5) ends above DBRM (β = 1) on MountainCar-v0",
-        "(factor study, not a thesis claim) DBRM, timeouts terminal ends above DBRM (β = 1) on MountainCar-v0",
+        f"(factor study, not a thesis claim) {claim} on MountainCar-v0"
+        for claim in (
+            "H1 (time limit) brings DBRM level with DQN under the same factor",
+            "H2 (ε schedule) improves DQN over the thesis settings",
+            "H3 (deepq head) improves Double DQN over DQN at the thesis settings",
+            "β = 0 (semi-gradient) improves DBRM over the thesis settings",
+            "β = 0.25 brings DBRM level with DQN at the thesis settings",
+            "timeouts terminal improves DBRM over the thesis settings",
+        )
     ]
     for claim in claims:
-        assert claim in out
+        assert f"underpowered: {claim}" in out  # 2 seeds
         _claim_row(report, claim)
     section = _report_section(report, "Factor study: why DBRM fails on Acrobot and MountainCar")
-    rows = [line for line in section.splitlines() if line.startswith("| MountainCar-v0 |")]
-    assert len(rows) == 5  # DQN, β = 1, β = 0, β = 0.5, timeouts terminal
+    rows = _env_table(section, "MountainCar-v0")
+    # thesis settings, H1, H2 (DQN, DBRM), H3 (Double DQN, DBRM), β = 0, 0.25, 0.5, 0.75, timeouts terminal (DBRM)
+    assert len(rows) == 13
     # each row: the per-seed count of terminated training episodes and the final diagnostics, all measured
     assert all(re.search(r"\| \d+, \d+ \| -?[\d.]+ \| -?[\d.]+ \| [\d.]+ \|$", row) for row in rows), rows
-    assert (tmp_path / "factors.png").read_bytes()[:4] == b"\x89PNG"
+    assert "`max_episode_steps` 200 → 1000" in section  # what H1 changed, from the smoke spec
+    for figure in ("factors.png", "factors_hypotheses.png"):
+        assert (tmp_path / figure).read_bytes()[:4] == b"\x89PNG"
     results = pd.read_csv(tmp_path / "results.csv")
-    assert set(results["sweep"]) == {"onpolicy", "factors_residual_weight", "factors_timeouts"}
+    assert set(results["sweep"]) == {"onpolicy", *(profile_spec(name, "smoke").name for name in FACTOR_SWEEPS)}
+    assert set(results["algo"]) == {"dqn", "double_dqn", "dbrm"}
 
 
-def _factor_runs(values: dict[str, float], sweep: str, extra: dict | None = None) -> pd.DataFrame:
-    # one DBRM variant on MountainCar, 10 seeds: final return (plus the seed), then the diagnostics in the last row
+def _factor_runs(values: dict[str, float], sweep: str, extra: dict | None = None, algo: str = "dbrm") -> pd.DataFrame:
+    # one variant on MountainCar, 10 seeds: final return (plus the seed), then the diagnostics in the last row
     frame = _grid({("MountainCar-v0", "dbrm"): 0.0}, RESIDUAL, extra).assign(sweep=sweep)
+    frame = frame.assign(algo=algo, run_id=frame["run_id"].str.replace("dbrm", algo))
     frame["mc_return"] = frame["seed"].map(lambda seed: values["return"] + seed)
     frame["terminations"] = frame["timestep"] // 1000 * values["successes"]
     for column in ("q0", "mc0", "action_gap"):
@@ -302,36 +358,113 @@ def _factor_runs(values: dict[str, float], sweep: str, extra: dict | None = None
     return frame
 
 
-def test_factor_study_labels_variants_judges_them_against_dbrm_and_renders(tmp_path):
+FLAT = dict(successes=1, q0=-95.0, mc0=-86.0, action_gap=0.05)
+
+
+def _factor_study(final: dict[tuple[str, str], float]) -> tuple[pd.DataFrame, list[pd.DataFrame]]:
+    """The on-policy frame and the factor sweeps' frames: (sweep, algo) -> final return, β = 0 learning."""
+    frames = {}
+    for (sweep, algo), value in final.items():
+        extra = {"residual_weight": 0.0} if sweep == "factors_residual_weight" else None
+        values = dict(FLAT, **{"return": value})
+        if extra:  # the semi-gradient learns: successes, calibrated values, a clear action gap
+            values.update(successes=50, q0=-60.0, mc0=-62.0, action_gap=0.6)
+        frames.setdefault(sweep, []).append(_factor_runs(values, sweep, extra, algo))
+    if ("factors_residual_weight", "dbrm") in final:  # β = 0.5: no better than the thesis settings
+        half = _factor_runs(dict(FLAT, **{"return": -200.0}), "factors_residual_weight", {"residual_weight": 0.5})
+        frames["factors_residual_weight"].append(half)
+    frames = {sweep: pd.concat(parts, ignore_index=True) for sweep, parts in frames.items()}
+    cartpole = _grid({("CartPole-v1", "dbrm"): 100.0}, RESIDUAL).assign(sweep="onpolicy")  # not in the factor sweeps
+    onpolicy = pd.concat([frames.pop("onpolicy"), cartpole], ignore_index=True)
+    return onpolicy, list(frames.values())
+
+
+STUDY = {
+    ("onpolicy", "dbrm"): -200.0,
+    ("onpolicy", "dqn"): -150.0,
+    ("factors_residual_weight", "dbrm"): -120.0,  # β = 0; β = 0.5 at -200
+    ("factors_timeouts", "dbrm"): -210.0,
+    ("factors_time_limit", "dqn"): -150.0,
+    ("factors_time_limit", "dbrm"): -160.0,
+    ("factors_deepq_head", "double_dqn"): -100.0,
+    ("factors_deepq_head", "dbrm"): -190.0,
+}
+
+
+def test_factor_study_judges_each_factor_against_the_thesis_settings_and_the_q_learning_arm(tmp_path):
     from sb3_dbrm.reports.factors import factors_section
 
-    flat = dict(successes=1, q0=-95.0, mc0=-86.0, action_gap=0.05)
-    onpolicy = pd.concat(
-        [
-            _factor_runs(dict(flat, **{"return": -200.0}), "onpolicy"),
-            _factor_runs(dict(flat, **{"return": -150.0}), "onpolicy").assign(algo="dqn", run_id=lambda f: f["run_id"] + "q"),
-            _grid({("CartPole-v1", "dbrm"): 100.0}, RESIDUAL).assign(sweep="onpolicy"),  # not in the factor sweeps
-        ],
-        ignore_index=True,
-    )
-    semi = _factor_runs(
-        dict(successes=50, q0=-60.0, mc0=-62.0, action_gap=0.6, **{"return": -120.0}),
-        "factors_residual_weight",
-        {"residual_weight": 0.0},
-    )
-    half = _factor_runs(dict(flat, **{"return": -200.0}), "factors_residual_weight", {"residual_weight": 0.5})
-    timeouts = _factor_runs(dict(flat, **{"return": -210.0}), "factors_timeouts").assign(run_id=lambda f: f["run_id"] + "t")
-    section = factors_section(onpolicy, [pd.concat([semi, half], ignore_index=True), timeouts], tmp_path)
-    verdicts = {claim.claim.split(") ", 1)[1]: claim.verdict for claim in section.claims}
+    onpolicy, factors = _factor_study(STUDY)
+    section = factors_section(onpolicy, factors, tmp_path)
+    verdicts = {claim.claim.split(") ", 1)[1].removesuffix(" on MountainCar-v0"): claim.verdict for claim in section.claims}
     assert verdicts == {
-        "DBRM (β = 0, semi-gradient) ends above DBRM (β = 1) on MountainCar-v0": REPRODUCED,
-        "DBRM (β = 0.5) ends above DBRM (β = 1) on MountainCar-v0": INCONCLUSIVE,
-        "DBRM, timeouts terminal ends above DBRM (β = 1) on MountainCar-v0": NOT_REPRODUCED,
+        # H1: DBRM within the margin (20) of DQN under the same time limit, better than at the thesis settings
+        "H1 (time limit) brings DBRM level with DQN under the same factor": REPRODUCED,
+        "H1 (time limit) improves DBRM over the thesis settings": REPRODUCED,
+        "H1 (time limit) improves DQN over the thesis settings": INCONCLUSIVE,
+        # H3: both arms improve, Double DQN more
+        "H3 (deepq head) brings DBRM level with Double DQN under the same factor": NOT_REPRODUCED,
+        "H3 (deepq head) improves DBRM over the thesis settings": REPRODUCED,
+        "H3 (deepq head) improves Double DQN over DQN at the thesis settings": REPRODUCED,
+        # DBRM's own factors, against DQN at the thesis settings
+        "β = 0 (semi-gradient) brings DBRM level with DQN at the thesis settings": REPRODUCED,
+        "β = 0 (semi-gradient) improves DBRM over the thesis settings": REPRODUCED,
+        "β = 0.5 brings DBRM level with DQN at the thesis settings": NOT_REPRODUCED,
+        "β = 0.5 improves DBRM over the thesis settings": INCONCLUSIVE,
+        "timeouts terminal brings DBRM level with DQN at the thesis settings": NOT_REPRODUCED,
+        "timeouts terminal improves DBRM over the thesis settings": NOT_REPRODUCED,
     }
     assert all(claim.claim.startswith("(factor study, not a thesis claim)") for claim in section.claims)
-    # CartPole is not in the factor sweeps; each variant's row: per-seed successes and the final diagnostics
-    assert "CartPole" not in section.markdown
-    row = next(line for line in section.markdown.splitlines() if "semi-gradient" in line)
-    assert f"| {SEEDS} | -115.5 [" in row and "| " + ", ".join(["150"] * SEEDS) + " | -60 | -62 | 0.6 |" in row
-    assert sum("| MountainCar-v0 |" in line for line in section.markdown.splitlines()) == 5  # DQN, β = 1, 0, 0.5, timeouts
-    assert (tmp_path / "factors.png").stat().st_size > 20_000
+    assert "non-inferiority, margin 20" in next(claim.rule for claim in section.claims if "level with" in claim.claim)
+    # CartPole is not in the factor sweeps; one table per env, a row per factor and algorithm, in the study's order
+    assert (
+        "CartPole" not in section.markdown
+        and "margin of 10% of the env's range of returns (MountainCar-v0 20)" in section.markdown
+    )
+    rows = _env_table(section.markdown, "MountainCar-v0")
+    assert [tuple(cell.strip() for cell in row.split("|")[1:3]) for row in rows] == [
+        ("thesis settings", "DBRM"),
+        ("thesis settings", "DQN"),
+        ("H1 (time limit)", "DBRM"),
+        ("H1 (time limit)", "DQN"),
+        ("H3 (deepq head)", "DBRM"),
+        ("H3 (deepq head)", "Double DQN"),
+        ("β = 0 (semi-gradient)", "DBRM"),
+        ("β = 0.5", "DBRM"),
+        ("timeouts terminal", "DBRM"),
+    ]
+    # each row: n, mean [CI], IQM, per-seed successes and the final diagnostics
+    row = next(line for line in rows if "semi-gradient" in line)
+    assert f"| {SEEDS} | -115.5 [" in row and "] | -115.5 | " + ", ".join(["150"] * SEEDS) + " | -60 | -62 | 0.6 |" in row
+    for figure in ("factors.png", "factors_hypotheses.png"):
+        assert (tmp_path / figure).stat().st_size > 20_000
+    assert "![Hypotheses H1 to H3](factors_hypotheses.png)" in section.markdown
+
+
+def test_factor_study_says_what_each_factor_changed_from_the_specs(tmp_path):
+    from sb3_dbrm.reports.factors import factors_section
+
+    onpolicy_spec = profile_spec("onpolicy", "thesis")
+    changes = {
+        profile_spec(name, "thesis").name: setting_changes(onpolicy_spec, profile_spec(name, "thesis"))
+        for name in FACTOR_SWEEPS
+    }
+    onpolicy, factors = _factor_study(STUDY)
+    text = factors_section(onpolicy, factors, tmp_path, changes=changes).markdown
+    for line in (
+        "- **H1 (time limit)** (`factors_time_limit`): DQN and DBRM: `max_episode_steps` 500 or 200 → 1000.",
+        "- **H2 (ε schedule)** (`factors_exploration`): DQN and DBRM: `exploration_fraction` 1 → 0.1; "
+        "`exploration_initial_eps` 0.1 → 1.",
+        "- **β** (`factors_residual_weight`): DBRM: `residual_weight` 1 → 0 or 0.25 or 0.5 or 0.75.",
+    ):
+        assert line in text
+    assert "Double DQN: `algorithm` DQN → DoubleDQN; `policy_kwargs.dueling` true; `policy_kwargs.head_net_arch` [256]" in text
+
+
+def test_factor_claims_are_underpowered_below_ten_seeds():
+    from sb3_dbrm.reports.factors import factor_claims, factor_frame
+
+    onpolicy, factors = _factor_study(STUDY)
+    few = [frame[frame["seed"] < 3] for frame in (onpolicy, *factors)]
+    verdicts = factor_claims(factor_frame(few[0], few[1:]))
+    assert len(verdicts) == 12 and {verdict.verdict for verdict in verdicts} == {UNDERPOWERED}

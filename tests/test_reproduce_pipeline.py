@@ -116,12 +116,15 @@ def test_a_partly_finished_sweep_says_how_many_runs_are_done_instead_of_verdicts
 def test_an_experiment_of_several_sweeps_counts_the_runs_of_all(tmp_path):
     for run in profile_spec("onpolicy", "smoke").runs:  # complete: 12 runs
         finish(run, tmp_path / "runs")
-    for run in profile_spec("factors", "smoke").runs[:1]:  # 1 of 4; the timeouts sweep's 2 runs not started
+    for run in profile_spec("factors", "smoke").runs[:1]:  # 1 of 8; the other factor sweeps' runs not started
         finish(run, tmp_path / "runs")
     (onpolicy, factors) = reproduce(["onpolicy", "factors"], "smoke", tmp_path, workers=1, train=False)
     assert onpolicy.progress is None and onpolicy.claims
-    assert factors.progress == "13 of 18 runs done" and not factors.claims and factors.figure is None
-    assert "`onpolicy` 12 of 12, `factors_residual_weight` 1 of 4, `factors_timeouts` 0 of 2" in factors.markdown
+    assert factors.progress == "13 of 34 runs done" and not factors.claims and factors.figure is None
+    assert (
+        "`onpolicy` 12 of 12, `factors_residual_weight` 1 of 8, `factors_timeouts` 0 of 2, `factors_time_limit` 0 of 4,"
+        " `factors_exploration` 0 of 4, `factors_deepq_head` 0 of 4"
+    ) in factors.markdown
 
 
 def _plan_row(out: str, sweep: str) -> list[str]:
@@ -152,9 +155,13 @@ def test_the_thesis_plan_counts_the_thesis_compute():
         "pnorm_offline",
         "factors_residual_weight",
         "factors_timeouts",
+        "factors_time_limit",
+        "factors_exploration",
+        "factors_deepq_head",
     ]
-    # the README's count: 216.6M agent-steps with the datasets' collection, 337.5M offline gradient steps
-    assert sum(p.agent_steps for p in plans) == 216_600_000 and sum(p.n_runs for p in plans) == 720
+    # the README's count: 226.2M agent-steps with the datasets' collection (216.6M before the factor study's
+    # hypotheses and β = 0.25, 0.75: 160 runs of 60k steps), 337.5M offline gradient steps
+    assert sum(p.agent_steps for p in plans) == 226_200_000 and sum(p.n_runs for p in plans) == 880
     offline = {p.sweep: p for p in plans}
     assert offline["offline"].n_datasets == offline["pnorm_offline"].n_datasets == 30
     assert offline["pnorm_offline"].gradient_steps == 90 * 2_500_000 + 30 * (1_875_000 - 1_000)
@@ -192,10 +199,17 @@ def test_a_progress_bar_per_experiment_counts_its_runs_done(tmp_path, monkeypatc
     for run in profile_spec("onpolicy", "smoke").runs[:5]:
         finish(run, tmp_path / "runs")
     assert main(["onpolicy", "factors", "--profile", "smoke", "--out", str(tmp_path)]) == 0
-    assert sweeps == ["onpolicy", "factors_residual_weight", "factors_timeouts"]
+    assert sweeps == [
+        "onpolicy",
+        "factors_residual_weight",
+        "factors_timeouts",
+        "factors_time_limit",
+        "factors_exploration",
+        "factors_deepq_head",
+    ]
     err = capsys.readouterr().err
     # not a terminal: the bars are drawn once, at the end: every run of each experiment done
-    assert re.search(r"onpolicy +━+ 12/12 runs", err) and re.search(r"factors +━+ 18/18 runs", err), err
+    assert re.search(r"onpolicy +━+ 12/12 runs", err) and re.search(r"factors +━+ 34/34 runs", err), err
     report = (tmp_path / "REPORT.md").read_text()
     assert "runs done" not in report.split("## Claims", 1)[1]  # every section complete
 

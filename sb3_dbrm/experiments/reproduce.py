@@ -22,6 +22,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import yaml
@@ -46,16 +47,19 @@ SPEC_FILES = {
     "noise_envs": "noise_envs.yml",
     "offline": "offline.yml",
     "pnorm": "pnorm_offline.yml",
-    # the factor study (beyond the thesis) runs two sweeps
+    # the factor study (beyond the thesis) runs five sweeps: β, timeouts terminal and hypotheses H1 to H3
     "factors": "factors_residual_weight.yml",
     "timeouts": "factors_timeouts.yml",
+    "time_limit": "factors_time_limit.yml",
+    "exploration": "factors_exploration.yml",
+    "deepq_head": "factors_deepq_head.yml",
 }
 # What each experiment needs run first
 NEEDS = {
     "noise": ("noise", "noise_envs"),
     "offline": ("onpolicy",),
     "drift": ("onpolicy", "offline"),
-    "factors": ("onpolicy", "factors", "timeouts"),
+    "factors": ("onpolicy", "factors", "timeouts", "time_limit", "exploration", "deepq_head"),
 }
 FACTOR_SEEDS = [0, 1]
 
@@ -84,8 +88,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     # off-policy on 60k-transition datasets, p-norm 60k gradient steps on a 30k exploration buffer;
     # the factor study on 2 seeds.
     "quick": {
-        "factors": {"grid.seed": FACTOR_SEEDS},
-        "timeouts": {"grid.seed": FACTOR_SEEDS},
+        **{name: {"grid.seed": FACTOR_SEEDS} for name in ("factors", "timeouts", "time_limit", "exploration", "deepq_head")},
         "onpolicy": {"grid.seed": QUICK_SEEDS},
         # noise 0 included: DSBRM has no on-policy run to reuse (for DQN and DBRM these repeat the on-policy ones)
         "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.0, 0.2, 0.4]},
@@ -110,6 +113,14 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "onpolicy": {"hyperparams.dqn.learning_starts": 100, "hyperparams.dbrm.learning_starts": 100},
             "factors": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
             "timeouts": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
+            **{
+                name: {"grid.env": ["MountainCar-v0"], **{f"hyperparams.{algo}.learning_starts": 100 for algo in algos}}
+                for name, algos in {
+                    "time_limit": ("dqn", "dbrm"),
+                    "exploration": ("dqn", "dbrm"),
+                    "deepq_head": ("double_dqn", "dbrm"),
+                }.items()
+            },
             # with its own noise-0 runs: the test of the noise section needs no on-policy sweep
             "noise": {
                 "grid.noise_level": [0.0, 0.4],
@@ -181,6 +192,70 @@ def hyperparameter(run: RunConfig | DatasetConfig, key: str) -> Any:
     return inspect.signature(ALGORITHMS[run.algo]).parameters[key].default
 
 
+def _setting_text(value: Any) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f"{value:g}"
+    return json.dumps(value) if isinstance(value, list | dict) else str(value)
+
+
+def _settings(run: RunConfig) -> dict[str, Any]:
+    """A run's training settings by name: algorithm, run length, time limit, hyperparameters (dicts' keys one by one)."""
+    settings: dict[str, Any] = {
+        "algorithm": ALGORITHMS[run.algo].__name__,
+        "n_timesteps": run.n_timesteps,
+        "max_episode_steps": run.max_episode_steps or gym.spec(run.env_id).max_episode_steps,
+    }
+    for key, value in run.hyperparams.items():
+        if isinstance(value, dict):
+            settings.update({f"{key}.{name}": item for name, item in value.items()})
+        else:
+            settings[key] = value
+    return settings
+
+
+def setting_changes(base: SweepSpec, variant: SweepSpec) -> dict[str, dict[str, list[tuple[str | None, str]]]]:
+    """
+    What a sweep changes from another's runs (a factor sweep from the thesis settings of the on-policy sweep).
+
+    Each run is compared with the base run of its env and seed and of its algorithm, else of the algorithm it
+    subclasses (Double DQN with DQN). A hyperparameter one of them leaves out is its algorithm's default; a key of
+    a dict (``policy_kwargs.dueling``) that the base leaves out has no before value.
+
+    :param base: the sweep compared with
+    :param variant: the sweep that changes something
+    :return: per algorithm of ``variant``, per setting that differs, its distinct ``(before, after)`` values as text
+    """
+    changes: dict[str, dict[str, list[tuple[str | None, str]]]] = {}
+    for run in variant.runs:
+        candidates = [other for other in base.runs if (other.env_id, other.seed) == (run.env_id, run.seed)]
+        same = [other for other in candidates if other.algo == run.algo]
+        parents = [other for other in candidates if issubclass(ALGORITHMS[run.algo], ALGORITHMS[other.algo])]
+        if not same + parents:
+            continue
+        reference = (same + parents)[0]
+        before, after = _settings(reference), _settings(run)
+        for key in dict.fromkeys([*after, *before]):
+            values = []
+            for settings, owner in ((before, reference), (after, run)):
+                if key in settings:
+                    values.append(settings[key])
+                elif "." not in key and key in inspect.signature(ALGORITHMS[owner.algo]).parameters:
+                    values.append(hyperparameter(owner, key))
+                else:
+                    values.append(None)
+            old, new = (_setting_text(value) for value in values)
+            if old != new and new is not None:
+                pairs = changes.setdefault(run.algo, {}).setdefault(key, [])
+                if (old, new) not in pairs:
+                    pairs.append((old, new))
+        changes.setdefault(run.algo, {})
+    return changes
+
+
 # ---- the planned compute ---------------------------------------------------------------------------------------
 
 # Measured on this 2-core machine, one torch thread per task, at the thesis settings (64-64 tanh, batch 32, one
@@ -188,8 +263,9 @@ def hyperparameter(run: RunConfig | DatasetConfig, key: str) -> Any:
 # over CartPole, Acrobot and MountainCar), "Throughput" (PNormDBRM at 592/637 of DBRM's rate) and DSBRM's cost
 # (510 env steps/s). Online: agent-steps per second (each an env step and a gradient step); offline: gradient
 # steps per second. Fleets: the total over their K members, by K.
-SB3_ONLINE_RATE = {"dqn": 561.0, "dbrm": 617.0, "pnorm_dbrm": 574.0, "dsbrm": 510.0}
-SB3_OFFLINE_RATE = {"dqn": 727.0, "dbrm": 875.0, "pnorm_dbrm": 813.0}
+# Double DQN is counted at DQN's rates (not measured; one more forward pass of the online network per update).
+SB3_ONLINE_RATE = {"dqn": 561.0, "double_dqn": 561.0, "dbrm": 617.0, "pnorm_dbrm": 574.0, "dsbrm": 510.0}
+SB3_OFFLINE_RATE = {"dqn": 727.0, "double_dqn": 727.0, "dbrm": 875.0, "pnorm_dbrm": 813.0}
 FLEET_ONLINE_RATE = {1: 780.0, 8: 4512.0, 32: 9914.0, 128: 12995.0}
 FLEET_OFFLINE_RATE = {1: 1304.0, 8: 6187.0, 32: 12990.0, 128: 16690.0}
 
@@ -557,7 +633,9 @@ class Reproduction:
 
             onpolicy, *factors = (self.sweep(name) for name in NEEDS["factors"])
             gamma = hyperparameter(self.specs["factors"].runs[0], "gamma")
-            return factors_section(onpolicy, factors, self.out, gamma)
+            base = self.specs["onpolicy"]
+            changes = {self.specs[name].name: setting_changes(base, self.specs[name]) for name in NEEDS["factors"][1:]}
+            return factors_section(onpolicy, factors, self.out, gamma, changes)
         assert experiment == "chain"
         start = time.perf_counter()
         result = run_chain(self.chain_updates, self.chain_lr)

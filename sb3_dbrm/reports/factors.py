@@ -1,45 +1,79 @@
 """
 The factor study (beyond the thesis): why DBRM fails on-policy where the thesis reports it as good as Q-learning.
 
-The on-policy runs give DQN and DBRM (β = 1); the factor sweeps add DBRM with another residual weight β and
-DBRM with time-limit truncations stored as terminal transitions. For each variant the report shows the
-learning curves, the number of successful (terminated) training episodes, and the diagnostics of the final
-model (Q at the initial states against the Monte-Carlo return, the action gap), which tell an agent that
-stopped exploring on a flat Q from one that learned.
+The thesis's settings are the defaults of OpenAI Baselines' ``deepq``; each factor sweep changes one thing on top
+of them. Hypotheses H1 to H3 change it for both arms (H1: training episodes capped at 1 000 steps instead of the
+envs' limits; H2: deepq's ε schedule; H3: deepq's dueling Q-head, with Double DQN as the Q-learning arm); the
+residual weight β and time-limit truncations stored as terminal transitions change DBRM only. The on-policy runs
+are the thesis settings of both arms (DBRM's with β = 1). For each factor and algorithm the report shows the final
+return (mean with its CI, IQM), the number of successful (terminated) training episodes and the diagnostics of the
+final model (Q at the initial states against the Monte-Carlo return, the action gap), which tell an agent that
+stopped exploring on a flat Q from one that learned; and for each factor and env whether it brings DBRM level
+with Q-learning, and whether it improves either arm over the thesis settings.
 """
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import Verdict, greater
+from sb3_dbrm.reports.claims import MIN_SEEDS, Verdict, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure
-from sb3_dbrm.reports.sections import TITLES, Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import MARGINS, TITLES, Section, diagnostics_table, final_rows
 
 FACTOR_ROWS = (
     ("mc_return", "MC return"),
     ("terminations", "terminated training episodes"),
     ("bellman_residual", "L_D(f; f)"),
 )
-BASELINE, FULL = "DQN", "DBRM (β = 1)"
-TIMEOUTS = "DBRM, timeouts terminal"
+PREFIX = "(factor study, not a thesis claim)"
+THESIS_SETTINGS = "thesis settings"
+# the factor of each factor sweep (its spec's name), in the tables' order; the β sweep's runs are labelled by β
+FACTOR_SWEEPS = {
+    "factors_time_limit": "H1 (time limit)",
+    "factors_exploration": "H2 (ε schedule)",
+    "factors_deepq_head": "H3 (deepq head)",
+    "factors_residual_weight": "β",
+    "factors_timeouts": "timeouts terminal",
+}
+HYPOTHESES = ("factors_time_limit", "factors_exploration", "factors_deepq_head")
+ALGORITHM_NAMES = {"dqn": "DQN", "double_dqn": "Double DQN", "dbrm": "DBRM"}
+DBRM = "DBRM"
 
 
-def _variant(row: pd.Series) -> str:
-    if row.get("sweep") == "factors_timeouts":
-        return TIMEOUTS
-    if row["algo"] == "dqn":
-        return BASELINE
-    weight = row.get("residual_weight", np.nan)
-    if pd.isna(weight) or weight == 1.0:
-        return FULL
-    return "DBRM (β = 0, semi-gradient)" if weight == 0.0 else f"DBRM (β = {weight:g})"
+def _factor(row: pd.Series) -> str:
+    sweep = row.get("sweep")
+    if sweep == "factors_residual_weight":
+        weight = row.get("residual_weight", np.nan)
+        if pd.isna(weight) or weight == 1.0:
+            return THESIS_SETTINGS
+        return "β = 0 (semi-gradient)" if weight == 0.0 else f"β = {weight:g}"
+    return FACTOR_SWEEPS.get(sweep, THESIS_SETTINGS)
+
+
+def _order(frame: pd.DataFrame) -> list[str]:
+    """The factors in ``frame``: the thesis settings, H1 to H3, β ascending, then the others by name."""
+    hypotheses = [FACTOR_SWEEPS[name] for name in HYPOTHESES]
+
+    def rank(factor: str) -> tuple[int, float, str]:
+        if factor == THESIS_SETTINGS:
+            return (0, 0.0, factor)
+        if factor in hypotheses:
+            return (1, hypotheses.index(factor), factor)
+        if factor.startswith("β = "):
+            return (2, float(factor.removeprefix("β = ").split()[0]), factor)
+        return (3, 0.0, factor)
+
+    return sorted(frame["factor"].unique(), key=rank)
 
 
 def factor_frame(onpolicy: pd.DataFrame, factors: list[pd.DataFrame]) -> pd.DataFrame:
     """
-    The on-policy runs of the factor sweeps' envs and seeds, and the factor runs, with a ``variant`` column.
+    The on-policy runs of the factor sweeps' envs and seeds, and the factor runs, with the columns ``factor`` (what
+    was changed: ``thesis settings``, ``H1 (time limit)``, ...; ordered), ``algorithm`` (DQN, Double DQN, DBRM) and
+    ``variant`` (both: the figure's lines).
 
     :param onpolicy: tidy results of the on-policy sweep
     :param factors: tidy results of the factor sweeps
@@ -48,59 +82,166 @@ def factor_frame(onpolicy: pd.DataFrame, factors: list[pd.DataFrame]) -> pd.Data
     runs = pd.concat(factors, ignore_index=True)
     same = onpolicy["env"].isin(runs["env"].unique()) & onpolicy["seed"].isin(runs["seed"].unique())
     frame = pd.concat([onpolicy[same], runs], ignore_index=True)
-    return frame.assign(variant=frame.apply(_variant, axis=1))
+    frame = frame.assign(factor=frame.apply(_factor, axis=1), algorithm=frame["algo"].map(ALGORITHM_NAMES))
+    frame["algorithm"] = frame["algorithm"].fillna(frame["algo"])
+    frame["variant"] = frame["algorithm"] + ", " + frame["factor"]
+    frame["factor"] = pd.Categorical(frame["factor"], categories=_order(frame), ordered=True)
+    return frame
 
 
-def factor_claims(frame: pd.DataFrame) -> list[Verdict]:
+def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_n: int = MIN_SEEDS) -> list[Verdict]:
     """
-    For each env and each DBRM variant: does it end above plain DBRM (β = 1)? Rule of :func:`greater`.
+    For each env and each factor: does it bring DBRM level with Q-learning (:func:`not_worse`, with the env's margin
+    of :data:`~sb3_dbrm.reports.sections.MARGINS`), and does it improve DBRM, and the Q-learning arm where the
+    factor has one, over the thesis settings (:func:`greater`)? Hypotheses H1 to H3 compare DBRM with the Q-learning
+    arm of the same factor (DQN, or Double DQN for H3); the factors of DBRM alone (β, timeouts terminal) with DQN at
+    the thesis settings. An env without a margin gets no "level with" claim.
 
     These are findings of this project's factor study, not claims of the thesis.
 
     :param frame: the output of :func:`factor_frame`
+    :param margins: the largest shortfall, per env, still counted as level (in return)
+    :param min_n: the fewest runs per group that may decide a claim (below it: underpowered)
     :return: the verdicts
     """
     rows = final_rows(frame)
     verdicts = []
     for env, group in rows.groupby("env", sort=True):
-        full = group[group["variant"] == FULL].sort_values("seed")["mc_return"].to_numpy()
-        for variant in sorted(set(group["variant"]) - {FULL, BASELINE}):
-            values = group[group["variant"] == variant].sort_values("seed")["mc_return"].to_numpy()
-            verdicts.append(
-                greater(
-                    f"(factor study, not a thesis claim) {variant} ends above DBRM (β = 1) on {env}",
-                    values,
-                    full,
-                    (variant, "DBRM"),
+
+        def finals(factor: str, algorithm: str, group: pd.DataFrame = group) -> np.ndarray:
+            chosen = group[(group["factor"] == factor) & (group["algorithm"] == algorithm)]
+            return chosen.sort_values("seed")["mc_return"].to_numpy(dtype=float)
+
+        dbrm_base, dqn_base = finals(THESIS_SETTINGS, DBRM), finals(THESIS_SETTINGS, "DQN")
+        for factor in _order(group):
+            if factor == THESIS_SETTINGS:
+                continue
+            arms = sorted(set(group.loc[group["factor"] == factor, "algorithm"]) - {DBRM})
+            q_name = arms[0] if arms else "DQN"
+            q_values = finals(factor, q_name) if arms else dqn_base
+            dbrm = finals(factor, DBRM)
+            if len(dbrm) and env in margins:
+                where = "under the same factor" if arms else "at the thesis settings"
+                verdicts.append(
+                    not_worse(
+                        f"{PREFIX} {factor} brings DBRM level with {q_name} {where} on {env}",
+                        dbrm,
+                        q_values,
+                        margins[env],
+                        (f"DBRM, {factor}", f"{q_name}, {factor if arms else THESIS_SETTINGS}"),
+                        min_n=min_n,
+                    )
                 )
-            )
+            if len(dbrm):
+                verdicts.append(
+                    greater(
+                        f"{PREFIX} {factor} improves DBRM over the thesis settings on {env}",
+                        dbrm,
+                        dbrm_base,
+                        (f"DBRM, {factor}", f"DBRM, {THESIS_SETTINGS}"),
+                        min_n=min_n,
+                    )
+                )
+            if arms:
+                against = "the thesis settings" if q_name == "DQN" else "DQN at the thesis settings"
+                verdicts.append(
+                    greater(
+                        f"{PREFIX} {factor} improves {q_name} over {against} on {env}",
+                        q_values,
+                        dqn_base,
+                        (f"{q_name}, {factor}", f"DQN, {THESIS_SETTINGS}"),
+                        min_n=min_n,
+                    )
+                )
     return verdicts
 
 
-def factors_figure(frame: pd.DataFrame, path: str | Path) -> None:
+def _pairs_text(pairs: Sequence[tuple[str | None, str]]) -> str:
+    # "1 → 0, 0.25 or 0.5", "500 or 200 → 1000", a new value alone where the thesis settings leave the default
+    befores, afters = list(dict.fromkeys(before for before, _ in pairs)), list(dict.fromkeys(after for _, after in pairs))
+    if befores == [None]:
+        return " or ".join(afters)
+    if len(befores) == 1:
+        return f"{befores[0]} → {' or '.join(afters)}"
+    if len(afters) == 1:
+        return f"{' or '.join(str(before) for before in befores)} → {afters[0]}"
+    return ", ".join(f"{before} → {after}" for before, after in pairs)
+
+
+def changes_markdown(changes: dict[str, dict[str, dict[str, list[tuple[str | None, str]]]]]) -> str:
+    """
+    Markdown: one line per factor sweep, what it changed from the thesis settings, per algorithm.
+
+    :param changes: per sweep name, per algorithm (``dqn``, ...), per setting: its ``(before, after)`` values as
+        text, ``before`` ``None`` where the thesis settings leave it at the algorithm's default and do not name it
+        (:func:`sb3_dbrm.experiments.reproduce.setting_changes` makes them from the specs that ran)
+    :return: the lines
+    """
+    lines = []
+    for sweep in sorted(changes, key=lambda name: list(FACTOR_SWEEPS).index(name) if name in FACTOR_SWEEPS else 99):
+        by_algo: dict[str, list[str]] = {}
+        for algo, settings in changes[sweep].items():
+            text = "; ".join(f"`{key}` {_pairs_text(pairs)}" for key, pairs in settings.items()) or "nothing"
+            by_algo.setdefault(text, []).append(ALGORITHM_NAMES.get(algo, algo))
+        parts = [f"{' and '.join(names)}: {text}" for text, names in by_algo.items()]
+        lines.append(f"- **{FACTOR_SWEEPS.get(sweep, sweep)}** (`{sweep}`): " + "; ".join(parts) + ".")
+    return "\n".join(lines) + "\n" if lines else ""
+
+
+def factors_figure(frame: pd.DataFrame, path: str | Path, title: str = "Factor study (beyond the thesis)") -> None:
     """Learning curves of every variant, one column per env: return, terminated episodes, L_D(f; f)."""
     envs = sorted(frame["env"].unique())
-    learning_figure(frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title="Factor study (beyond the thesis)")
+    learning_figure(frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title=title)
 
 
-def factors_section(onpolicy: pd.DataFrame, factors: list[pd.DataFrame], out: Path, gamma: float = 0.99) -> Section:
+def factors_section(
+    onpolicy: pd.DataFrame,
+    factors: list[pd.DataFrame],
+    out: Path,
+    gamma: float = 0.99,
+    changes: dict[str, Any] | None = None,
+) -> Section:
     """
-    The factor study's part of the report: figure ``factors.png``, the diagnostics table, the findings.
+    The factor study's part of the report: figures ``factors.png`` (the thesis settings, β and timeouts terminal)
+    and ``factors_hypotheses.png`` (the thesis settings and H1 to H3, both arms), the hypotheses' table per env,
+    the verdicts.
 
     :param onpolicy: tidy results of the on-policy sweep
     :param factors: tidy results of the factor sweeps
     :param out: the report's folder
     :param gamma: the runs' discount factor, for the flat value -1/(1-γ) the text names
+    :param changes: what each factor sweep changed (see :func:`changes_markdown`); ``None``: not stated
     :return: the section
     """
     frame = factor_frame(onpolicy, factors)
-    factors_figure(frame, out / "factors.png")
-    text = (
-        "Beyond the thesis. DBRM (β = 1) is the on-policy experiment's DBRM; the other variants change one thing.\n"
+    hypotheses = frame["factor"].isin([THESIS_SETTINGS, *(FACTOR_SWEEPS[name] for name in HYPOTHESES)])
+    dbrm_only = ~hypotheses | (frame["factor"] == THESIS_SETTINGS)
+    factors_figure(frame[dbrm_only], out / "factors.png")
+    markdown = []
+    if hypotheses.any() and set(frame.loc[hypotheses, "factor"]) != {THESIS_SETTINGS}:
+        factors_figure(frame[hypotheses], out / "factors_hypotheses.png", "Hypotheses H1 to H3 (beyond the thesis)")
+        markdown.append("![Hypotheses H1 to H3](factors_hypotheses.png)\n")
+    envs = sorted(frame["env"].unique())
+    stated = ", ".join(f"{env} {MARGINS[env]:g}" for env in envs if env in MARGINS)
+    markdown.append(
+        "Beyond the thesis. The thesis settings are the on-policy experiment's runs (DBRM's with β = 1); each factor\n"
+        "changes one thing on top of them"
+        + (
+            " (from the specs that ran; a value without an arrow is set where the thesis settings keep the\n"
+            "algorithm's default):\n\n" + changes_markdown(changes)
+            if changes
+            else ".\n"
+        )
+        + "\n*level with*: not worse than the Q-learning arm by more than a margin of 10% of the env's range of returns"
+        + (f" ({stated})" if stated else "")
+        + ",\nH1 to H3 against the Q-learning arm of the same factor, β and timeouts terminal against DQN at the thesis\n"
+        "settings; *improves*: the final return is higher than at the thesis settings.\n"
         "*terminated training episodes*: episodes that ended by termination, not the time limit, during training\n"
         f"(the successes: the only transitions that anchor Q below the flat -1/(1-γ) = {-1 / (1 - gamma):.4g});\n"
         "*q0*: mean max_a Q(s0, a) of the final model over 10 initial states, *mc0*: the discounted return its\n"
-        "ε = 0.02 policy then collects (a calibrated Q has q0 ≈ mc0); *action gap*: mean over the final replay buffer\n"
-        "of the largest minus the second largest Q(s, a).\n\n" + diagnostics_table(frame)
+        "ε = 0.02 policy then collects in the training episodes' env (a calibrated Q has q0 ≈ mc0); *action gap*: mean\n"
+        "over the final replay buffer of the largest minus the second largest Q(s, a).\n"
     )
-    return Section(TITLES["factors"], "factors.png", text, factor_claims(frame))
+    for env in envs:
+        markdown += [f"\n**{env}**\n", diagnostics_table(frame[frame["env"] == env], ("factor", "algorithm"))]
+    return Section(TITLES["factors"], "factors.png", "\n".join(markdown), factor_claims(frame))
