@@ -13,7 +13,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -531,6 +531,7 @@ class Fleet:
         checkpoint_dir: str | os.PathLike | None = None,
         checkpoint_interval: int | None = None,
         progress_bar: bool = False,
+        recorder: Callable[..., None] | None = None,
     ) -> SelfFleet:
         """
         Train every member for ``total_timesteps`` environment steps, as SB3's ``learn()`` trains each.
@@ -548,6 +549,11 @@ class Fleet:
         :param checkpoint_dir: folder of the checkpoint: a fleet started with a checkpoint there resumes from it
         :param checkpoint_interval: steps between checkpoints (default: 10 a run)
         :param progress_bar: show a progress bar
+        :param recorder: called at every step, after the members stored their transitions and before that step's
+            checkpoint, with the step's index (from 0; a resumed run goes on from its checkpoint's) and the K
+            transitions: ``recorder(step, observations, actions, rewards, next_observations, terminated, truncated)``,
+            arrays of shape (K, ...), ``next_observations`` the true last ones at an episode's end.
+            :mod:`sb3_dbrm.fleet.collect` records datasets with it; it must not change the arrays
         :return: the fleet
         """
         self._check_run_args(total_timesteps, log_interval, checkpoint_dir, checkpoint_interval)
@@ -570,14 +576,16 @@ class Fleet:
         bar = self._progress(progress_bar, total_timesteps)
         try:
             while self.num_timesteps < total_timesteps:
-                self._online_step(total_timesteps, evaluation)
+                self._online_step(total_timesteps, evaluation, recorder)
                 self._after_step(log_interval, checkpoint_dir, interval, bar)
             self._finish(evaluation, checkpoint_dir, log_interval)
         finally:
             self._close_run(bar)
         return self
 
-    def _online_step(self, total_timesteps: int, evaluation: FleetEvaluation | None) -> None:
+    def _online_step(
+        self, total_timesteps: int, evaluation: FleetEvaluation | None, recorder: Callable[..., None] | None = None
+    ) -> None:
         assert self.buffer is not None
         observations = self._observations
         actions = self._actions(observations)
@@ -588,6 +596,8 @@ class Fleet:
         if evaluation is not None and evaluation.due(self.num_timesteps):
             self._evaluate(evaluation)
         self.buffer.add(observations, next_observations, actions, rewards, terminated, truncated)
+        if recorder is not None:
+            recorder(self.num_timesteps - 1, observations, actions, rewards, next_observations, terminated, truncated)
         ended = terminated | truncated
         if ended.any():
             for member in np.flatnonzero(ended):
