@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
+from sb3_dbrm.experiments.fleet_datasets import DatasetGroup, execute_dataset_fleet, fleet_collects, group_datasets
 from sb3_dbrm.experiments.fleet_runs import FleetGroup, execute_fleet, fleet_supports, group_runs
 from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
@@ -76,8 +77,11 @@ def check_existing_runs(spec: SweepSpec, root: str | os.PathLike) -> None:
             )
 
 
-def _lost(task: RunConfig | DatasetConfig | FleetGroup, error: Exception) -> Outcome | list[Outcome]:
+def _lost(task: RunConfig | DatasetConfig | FleetGroup | DatasetGroup, error: Exception) -> Outcome | list[Outcome]:
     """The outcome of a task whose worker process died."""
+    if isinstance(task, DatasetGroup):
+        message = f"worker lost: {type(error).__name__}: {error}"
+        return [Outcome("dataset", dataset.dataset_id, "failed", error=message) for dataset in task.datasets]
     if isinstance(task, FleetGroup):
         return [
             Outcome("run", run.run_id, "failed", error=f"worker lost: {type(error).__name__}: {error}") for run in task.runs
@@ -175,8 +179,9 @@ def run_sweep(
     :param executor: ``process`` (a local process pool) or ``ray``
     :param address: with Ray, the cluster's address (``auto`` or ``HOST:PORT``); ``None`` starts a local instance
     :param progress: show a progress bar over the tasks and one line per finished task
-    :param engine: ``fleet`` (the runs that can share a fleet train together, one fleet per task) or ``sb3`` (one
-        SB3 model per run and task); runs the fleet does not support train as SB3 models either way
+    :param engine: ``fleet`` (the runs that can share a fleet train together, and the datasets that differ only in
+        their seed are collected together, one fleet per task) or ``sb3`` (one SB3 model per run or dataset and
+        task); runs and datasets the fleet does not support are SB3 models either way
     :param display: a started ``rich`` progress display to show this sweep's bar and lines in, and to take the bar
         out of when done (the caller's, with bars of its own); ``None``: a display of its own, shown if ``progress``
     :param on_outcome: called with each task's outcome (a fleet's: one per run) as it comes
@@ -234,7 +239,10 @@ def run_sweep(
                         on_outcome(outcome)
 
         # Datasets first: the runs that share one then start together instead of waiting on its lock
-        record(pool_map(execute_dataset, pending_datasets, root))
+        # on the fleet engine the datasets that differ only in their seed are collected as one fleet
+        fleet_datasets = [dataset for dataset in pending_datasets if engine == "fleet" and fleet_collects(dataset)]
+        record(pool_map(execute_dataset_fleet, group_datasets(fleet_datasets, spec.name), root))
+        record(pool_map(execute_dataset, [dataset for dataset in pending_datasets if dataset not in fleet_datasets], root))
         failed = {o.task_id for o in outcomes if o.kind == "dataset" and o.status == "failed"}
         runnable = [run for run in pending_runs if run.dataset is None or run.dataset.dataset_id not in failed]
         record(

@@ -1,0 +1,198 @@
+"""
+The sweep's datasets on the fleet engine: the datasets that differ only in their seed are collected as one fleet.
+
+Datasets share a fleet when everything but the seed is the same (collecting algorithm, env, noise level,
+hyperparameters, policy, number of transitions, training steps, random-action probability). The fleet collects
+them with :func:`~sb3_dbrm.fleet.collect.collect_datasets`, which has ``collect_dataset``'s semantics, and each
+dataset keeps the folder :func:`~sb3_dbrm.experiments.runs.execute_dataset` writes (``config.json``, ``tb/``,
+``dataset.npz``, the collector's ``model.zip``, ``done.json`` last, which says ``"engine": "fleet"``), so the runs
+that train on it, and the SB3 engine, read it alike. The fleet holds the locks of all its datasets' folders while
+it collects and checkpoints (the records included) under ``<root>/<sweep>/.fleets/<group>``: a killed sweep
+started again resumes the collection, and gives the datasets of an uninterrupted one; the checkpoint is deleted
+once every dataset is marked done. Datasets whose collector the fleet cannot run are collected by SB3.
+"""
+
+import hashlib
+import json
+import os
+import shutil
+import socket
+import time
+import traceback
+from contextlib import ExitStack
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER
+from sb3_dbrm.experiments.runs import Outcome, dataset_folder, model_kwargs
+from sb3_dbrm.experiments.spec import DatasetConfig
+from sb3_dbrm.experiments.storage import (
+    CONFIG_FILE,
+    DONE_FILE,
+    atomic_save_model,
+    atomic_write_bytes,
+    atomic_write_json,
+    is_done,
+    task_lock,
+    wipe,
+)
+from sb3_dbrm.fleet import Fleet, collect_datasets
+from sb3_dbrm.fleet.fleet import ALGORITHMS as FLEET_ALGORITHMS
+from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, SUPPORTED_HYPERPARAMS
+
+# the fields of DatasetConfig this module knows how to collect with: a dataset with another is left to SB3
+KNOWN_FIELDS = {
+    "algo",
+    "policy",
+    "n_steps",
+    "train_timesteps",
+    "random_action_prob",
+    "hyperparams",
+    "env_id",
+    "noise_level",
+    "seed",
+    "max_episode_steps",
+}
+# checkpoints per collection phase: a killed collection loses at most a tenth of its work
+CHECKPOINTS_PER_PHASE = 10
+
+
+@dataclass(frozen=True)
+class DatasetGroup:
+    """
+    Datasets collected as one fleet, member k collecting ``datasets[k]``.
+
+    :param sweep: the sweep that collects them (its folder holds the checkpoint)
+    :param datasets: the datasets, one seed each
+    """
+
+    sweep: str
+    datasets: tuple[DatasetConfig, ...]
+
+    @property
+    def group_id(self) -> str:
+        """A stable name for the group's checkpoint folder."""
+        text = json.dumps(sorted(dataset.dataset_id for dataset in self.datasets))
+        return f"datasets_{self.datasets[0].algo}_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+
+
+def fleet_collects(dataset: DatasetConfig) -> bool:
+    """Whether the fleet engine can collect this dataset (otherwise the sweep collects it with one SB3 model)."""
+    if {field.name for field in fields(dataset)} - KNOWN_FIELDS:
+        return False
+    if dataset.algo not in FLEET_ALGORITHMS or dataset.policy not in ("learning", "trained"):
+        return False
+    policy, kwargs = model_kwargs(dataset.hyperparams)
+    if policy != "MlpPolicy" or set(kwargs) - set(SUPPORTED_HYPERPARAMS):
+        return False
+    return not callable(kwargs.get("learning_rate"))
+
+
+def group_datasets(datasets: list[DatasetConfig], sweep: str) -> list[DatasetGroup]:
+    """
+    Split datasets into fleets: those that differ only in their seed, in first-appearance order.
+
+    :param datasets: datasets the fleet engine can collect
+    :param sweep: the sweep collecting them
+    :return: the groups
+    """
+    by_key: dict[str, list[DatasetConfig]] = {}
+    for dataset in datasets:
+        shared = {key: value for key, value in dataset.to_dict().items() if key != "seed"}
+        by_key.setdefault(json.dumps(shared, sort_keys=True, default=repr), []).append(dataset)
+    groups = []
+    for members in by_key.values():
+        unique = {dataset.seed: dataset for dataset in members}  # one dataset per seed
+        groups.append(DatasetGroup(sweep, tuple(unique.values())))
+    return groups
+
+
+def execute_dataset_fleet(group: DatasetGroup, root: str) -> list[Outcome]:
+    """
+    Collect a group's datasets as one fleet, unless done or held elsewhere; each folder marked done last.
+
+    :param group: the datasets
+    :param root: the output root
+    :return: one outcome per dataset
+    """
+    start = time.perf_counter()
+    th.set_num_threads(1)
+    folders = [dataset_folder(root, dataset) for dataset in group.datasets]
+    with ExitStack() as stack:
+        held = [stack.enter_context(task_lock(folder)) for folder in folders]
+        if not all(held):
+            return [Outcome("dataset", dataset.dataset_id, "busy") for dataset in group.datasets]
+        done = [is_done(folder) for folder in folders]
+        if all(done):
+            return [Outcome("dataset", dataset.dataset_id, "skipped") for dataset in group.datasets]
+        if any(done):  # another runner finished some meanwhile: collect the others
+            rest = [dataset for dataset, finished in zip(group.datasets, done, strict=True) if not finished]
+            return _collect_held(DatasetGroup(group.sweep, tuple(rest)), root, start)
+        return _collect_held(group, root, start)
+
+
+def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]:
+    folders = [dataset_folder(root, dataset) for dataset in group.datasets]
+    checkpoint_dir = Path(root) / group.sweep / FLEETS_FOLDER / group.group_id
+    if not (checkpoint_dir / CHECKPOINT_FILE).exists():
+        for folder, dataset in zip(folders, group.datasets, strict=True):
+            wipe(folder)  # what a killed attempt left
+            atomic_write_json(folder / CONFIG_FILE, dataset.to_dict())
+    try:
+        summaries = _collect_fleet(group, folders, checkpoint_dir)
+    except Exception as error:
+        for folder in folders:
+            atomic_write_bytes(folder / "error.txt", traceback.format_exc().encode())
+        message = f"{type(error).__name__}: {error}"
+        seconds = time.perf_counter() - start
+        return [Outcome("dataset", dataset.dataset_id, "failed", seconds, error=message) for dataset in group.datasets]
+    seconds = time.perf_counter() - start
+    outcomes = []
+    for folder, dataset, summary in zip(folders, group.datasets, summaries, strict=True):
+        marker = {"summary": summary, "seconds": seconds, "host": socket.gethostname(), "pid": os.getpid()}
+        marker.update(finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"), engine="fleet", fleet=group.group_id)
+        atomic_write_json(folder / DONE_FILE, marker)
+        outcomes.append(Outcome("dataset", dataset.dataset_id, "done", seconds, summary))
+    # every dataset is marked done: the records and the fleet's checkpoint have no more use
+    shutil.rmtree(checkpoint_dir, ignore_errors=True)
+    return outcomes
+
+
+def _collect_fleet(group: DatasetGroup, folders: list[Path], checkpoint_dir: Path) -> list[dict[str, Any]]:
+    first = group.datasets[0]
+    _, kwargs = model_kwargs(first.hyperparams)
+    fleet = Fleet(
+        first.algo,
+        first.env_id,
+        seeds=[dataset.seed for dataset in group.datasets],
+        noise_level=first.noise_level,
+        names=[dataset.dataset_id for dataset in group.datasets],
+        device="cpu",
+        max_episode_steps=getattr(first, "max_episode_steps", None),
+        **kwargs,
+    )
+    tensorboard_log = [folder / "tb" for folder in folders]
+    metadata = [{"noise_level": dataset.noise_level, "dataset_config": dataset.to_dict()} for dataset in group.datasets]
+    collect = dict(
+        metadata=metadata,
+        checkpoint_dir=checkpoint_dir,
+        checkpoint_interval=max(1, first.n_steps // CHECKPOINTS_PER_PHASE),
+    )
+    if first.policy == "learning":
+        datasets = collect_datasets(fleet, first.n_steps, learn=True, tensorboard_log=tensorboard_log, **collect)
+    else:
+        interval = max(1, first.train_timesteps // CHECKPOINTS_PER_PHASE)
+        fleet.learn(
+            first.train_timesteps, tensorboard_log=tensorboard_log, checkpoint_dir=checkpoint_dir, checkpoint_interval=interval
+        )
+        datasets = collect_datasets(fleet, first.n_steps, random_action_prob=first.random_action_prob, **collect)
+    summaries = []
+    for member, (folder, dataset) in enumerate(zip(folders, datasets, strict=True)):
+        dataset.save(folder / "dataset.npz")
+        atomic_save_model(fleet.member(member), folder / "model.zip")
+        summaries.append({"n_steps": len(dataset), "n_episodes": dataset.metadata["n_episodes"]})
+    fleet.close()
+    return summaries
