@@ -28,6 +28,11 @@ HEAD_INITS = ("torch", "glorot")
 BASELINES_Q_HEAD: dict[str, Any] = dict(dueling=True, head_net_arch=[256], head_activation_fn=nn.ReLU, head_init="glorot")
 
 
+def _head_options(owner: Any) -> dict[str, Any]:
+    """The Q-head options an object holds, as the keyword arguments that rebuild it."""
+    return {key: getattr(owner, key) for key in ("dueling", "head_net_arch", "head_activation_fn", "head_init")}
+
+
 def glorot_init_(module: nn.Module) -> None:
     """
     Re-initialize every ``nn.Linear`` in ``module`` as TF's ``fully_connected`` does by default: weights glorot-uniform
@@ -133,14 +138,7 @@ class QHeadNetwork(QNetwork):
         return self.state_value(latent) + scores - scores.mean(dim=1, keepdim=True)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            dueling=self.dueling,
-            head_net_arch=self.head_net_arch,
-            head_activation_fn=self.head_activation_fn,
-            head_init=self.head_init,
-        )
-        return data
+        return {**super()._get_constructor_parameters(), **_head_options(self)}
 
 
 class QHeadPolicy(DQNPolicy):
@@ -199,11 +197,4 @@ class QHeadPolicy(DQNPolicy):
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            dueling=self.dueling,
-            head_net_arch=self.head_net_arch,
-            head_activation_fn=self.head_activation_fn,
-            head_init=self.head_init,
-        )
-        return data
+        return {**super()._get_constructor_parameters(), **_head_options(self)}
