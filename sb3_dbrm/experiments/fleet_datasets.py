@@ -176,7 +176,7 @@ def _collect_fleet(group: DatasetGroup, folders: list[Path], checkpoint_dir: Pat
     )
     tensorboard_log = [folder / "tb" for folder in folders]
     metadata = [{"noise_level": dataset.noise_level, "dataset_config": dataset.to_dict()} for dataset in group.datasets]
-    collect = dict(
+    collect: dict[str, Any] = dict(
         metadata=metadata,
         checkpoint_dir=checkpoint_dir,
         checkpoint_interval=max(1, first.n_steps // CHECKPOINTS_PER_PHASE),

@@ -77,7 +77,7 @@ class _Records:
 
     @staticmethod
     def _reopen(folder: Path, fields: dict) -> dict[str, np.ndarray]:
-        arrays = {}
+        arrays: dict[str, np.ndarray] = {}
         for name, (shape, dtype) in fields.items():
             path = folder / f"{name}.npy"
             if not path.exists():
@@ -167,7 +167,7 @@ def collect_datasets(
         raise ValueError("With learn=True the fleet explores with its own schedule: leave `random_action_prob` at 0")
     if paths is not None and len(paths) != k:
         raise ValueError(f"`paths` must hold one path per member ({k}), got {len(paths)}")
-    extras = list(metadata) if isinstance(metadata, (list, tuple)) else [dict(metadata or {})] * k
+    extras = [dict(metadata or {})] * k if metadata is None or isinstance(metadata, dict) else list(metadata)
     if len(extras) != k:
         raise ValueError(f"`metadata` must be one dict or one per member ({k}), got {len(extras)}")
     integer = isinstance(checkpoint_interval, (int, np.integer)) and not isinstance(checkpoint_interval, bool)
