@@ -15,6 +15,7 @@ from sb3_dbrm.experiments import reproduce as reproduce_module
 from sb3_dbrm.experiments.reproduce import (
     EXPERIMENTS,
     FLEET_ONLINE_RATE,
+    SB3_ONLINE_RATE,
     Reproduction,
     fleet_rate,
     main,
@@ -168,6 +169,12 @@ def test_the_thesis_plan_counts_the_thesis_compute():
     # the same work takes longer one SB3 model per run
     sb3 = plan(list(EXPERIMENTS), "thesis", "nowhere", workers=2, engine="sb3")
     assert sum(p.seconds for p in sb3) > 1.5 * sum(p.seconds for p in plans) > 0
+    # on the fleet engine the 10 seeds of a dataset are collected as one fleet: the off-policy sweeps' time is no
+    # longer the SB3 collectors' (1.875M learning steps each, one at a time on 2 cores: 30 x 1.875M / 561 / 2)
+    by_sweep = {p.sweep: p for p in sb3}
+    assert by_sweep["offline"].seconds > 30 * 1_875_000 / SB3_ONLINE_RATE["dqn"] / 2
+    assert offline["offline"].seconds < by_sweep["offline"].seconds / 5
+    assert offline["pnorm_offline"].seconds < by_sweep["pnorm_offline"].seconds / 5
 
 
 def test_fleet_rates_are_the_measured_ones_at_measured_sizes_and_between_them_else():

@@ -31,6 +31,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
+from sb3_dbrm.experiments.fleet_datasets import fleet_collects, group_datasets
 from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
 from sb3_dbrm.experiments.results import collect_results, write_csv
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, run_folder
@@ -268,6 +269,10 @@ SB3_ONLINE_RATE = {"dqn": 561.0, "double_dqn": 561.0, "dbrm": 617.0, "pnorm_dbrm
 SB3_OFFLINE_RATE = {"dqn": 727.0, "double_dqn": 727.0, "dbrm": 875.0, "pnorm_dbrm": 813.0}
 FLEET_ONLINE_RATE = {1: 780.0, 8: 4512.0, 32: 9914.0, 128: 12995.0}
 FLEET_OFFLINE_RATE = {1: 1304.0, 8: 6187.0, 32: 12990.0, 128: 16690.0}
+# a fleet of 10 collecting a dataset with a trained policy, nothing learned (benchmarks/fleet_collect.py, the
+# README's "Fleet throughput"): agent-steps per second, all members together; learning collectors run at
+# FLEET_ONLINE_RATE
+FLEET_ACTING_RATE = 62_939.0
 
 
 def fleet_rate(rates: dict[int, float], members: int) -> float:
@@ -334,7 +339,9 @@ def plan_sweep(experiment: str, spec: SweepSpec, root: str | os.PathLike, worker
 
     The sweep runner's phases follow each other: the datasets, then the fleets, then the runs trained as single SB3
     models; each phase's tasks share ``min(workers, CPUs)`` cores, one each. Evaluations and diagnostics are not
-    counted, nor the load of other jobs; collecting a dataset without learning is counted at the learning rate.
+    counted, nor the load of other jobs. On the fleet engine the datasets that differ only in seed are collected
+    as one fleet (its learning at the fleet's online rate, its acting at :data:`FLEET_ACTING_RATE`); on the SB3
+    engine each dataset is one model, and collecting without learning is counted at the learning rate.
 
     :param experiment: the experiment it is planned for
     :param spec: the sweep
@@ -348,12 +355,19 @@ def plan_sweep(experiment: str, spec: SweepSpec, root: str | os.PathLike, worker
     datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
     agent_steps = gradient_steps = 0
     collecting = []
+    by_fleet = [dataset for dataset in datasets if engine == "fleet" and fleet_collects(dataset)]
     for dataset in datasets:
         learning = dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
         steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
         agent_steps += steps
         gradient_steps += online_updates(dataset, learning)
-        collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
+        if dataset not in by_fleet:
+            collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
+    for group in group_datasets(by_fleet, spec.name):
+        first, k = group.datasets[0], len(group.datasets)
+        learning = first.n_steps if first.policy == "learning" else first.train_timesteps
+        acting = 0 if first.policy == "learning" else first.n_steps
+        collecting.append(k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE)
     for run in pending:
         online = run.mode == "online"
         agent_steps += run.n_timesteps if online else 0
