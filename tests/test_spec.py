@@ -105,3 +105,24 @@ def test_head_options_by_name_build_the_head_for_every_algorithm(tmp_path):
     (plain,) = [run for run in parse_spec(spec()).runs if run.algo == "dqn"]
     model = build_model(plain.algo, plain.hyperparams, plain.env_id, 0.0, 0, tmp_path / "plain")
     assert type(model.policy) is DQNPolicy and type(model.policy.q_net) is QNetwork
+
+
+def test_head_ablation_spec_takes_the_deepq_head_apart_one_piece_at_a_time():
+    from importlib import resources
+
+    import yaml
+
+    from sb3_dbrm.common.heads import BASELINES_Q_HEAD
+    from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
+
+    text = resources.files("sb3_dbrm.experiments").joinpath("specs", "factors_head_ablation.yml").read_text()
+    spec = parse_spec(yaml.safe_load(text))
+    variants = [dict(kwargs) for kwargs in spec.raw["grid"]["policy_kwargs"]]
+    assert len(spec.runs) == 10 * len(variants) and all(fleet_supports(run) for run in spec.runs)
+    assert len(group_runs(spec.runs)) == len(variants)  # one fleet of 10 seeds per variant
+    full = {"dueling": True, "head_net_arch": [256], "head_activation_fn": "relu", "head_init": "glorot"}
+    assert full.keys() == BASELINES_Q_HEAD.keys()
+    for variant in variants:
+        assert variant.pop("net_arch") == [64, 64] and variant.pop("activation_fn") == "tanh"
+        changed = {key for key in full if key in variant and variant[key] != full[key]}
+        assert changed, f"{variant} is the full head"
