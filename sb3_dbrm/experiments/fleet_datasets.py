@@ -19,14 +19,13 @@ import shutil
 import socket
 import time
 import traceback
-from contextlib import ExitStack
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import torch as th
 
-from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER
+from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER, with_held_folders
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, model_kwargs
 from sb3_dbrm.experiments.spec import DatasetConfig
 from sb3_dbrm.experiments.storage import (
@@ -35,8 +34,6 @@ from sb3_dbrm.experiments.storage import (
     atomic_save_model,
     atomic_write_bytes,
     atomic_write_json,
-    is_done,
-    task_lock,
     wipe,
 )
 from sb3_dbrm.fleet import Fleet, collect_datasets
@@ -120,18 +117,15 @@ def execute_dataset_fleet(group: DatasetGroup, root: str) -> list[Outcome]:
     """
     start = time.perf_counter()
     th.set_num_threads(1)
-    folders = [dataset_folder(root, dataset) for dataset in group.datasets]
-    with ExitStack() as stack:
-        held = [stack.enter_context(task_lock(folder)) for folder in folders]
-        if not all(held):
-            return [Outcome("dataset", dataset.dataset_id, "busy") for dataset in group.datasets]
-        done = [is_done(folder) for folder in folders]
-        if all(done):
-            return [Outcome("dataset", dataset.dataset_id, "skipped") for dataset in group.datasets]
+
+    def work(done: list[bool]) -> list[Outcome]:
         if any(done):  # another runner finished some meanwhile: collect the others
             rest = [dataset for dataset, finished in zip(group.datasets, done, strict=True) if not finished]
             return _collect_held(DatasetGroup(group.sweep, tuple(rest)), root, start)
         return _collect_held(group, root, start)
+
+    ids = [dataset.dataset_id for dataset in group.datasets]
+    return with_held_folders("dataset", ids, [dataset_folder(root, dataset) for dataset in group.datasets], work)
 
 
 def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]:

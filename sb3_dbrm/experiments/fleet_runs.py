@@ -19,6 +19,7 @@ import shutil
 import socket
 import time
 import traceback
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,14 +142,8 @@ def execute_fleet(group: FleetGroup, root: str) -> list[Outcome]:
     """
     start = time.perf_counter()
     th.set_num_threads(1)
-    folders = [run_folder(root, run) for run in group.runs]
-    with ExitStack() as stack:
-        held = [stack.enter_context(task_lock(folder)) for folder in folders]
-        if not all(held):
-            return [Outcome("run", run.run_id, "busy") for run in group.runs]
-        done = [is_done(folder) for folder in folders]
-        if all(done):
-            return [Outcome("run", run.run_id, "skipped") for run in group.runs]
+
+    def work(done: list[bool]) -> list[Outcome]:
         if any(done):  # another engine finished some meanwhile: run the others alone
             return [
                 outcome
@@ -156,6 +151,31 @@ def execute_fleet(group: FleetGroup, root: str) -> list[Outcome]:
                 for outcome in _execute_held(sub, root, time.perf_counter())
             ]
         return _execute_held(group, root, start)
+
+    return with_held_folders("run", [run.run_id for run in group.runs], [run_folder(root, run) for run in group.runs], work)
+
+
+def with_held_folders(
+    kind: str, task_ids: list[str], folders: list[Path], work: Callable[[list[bool]], list[Outcome]]
+) -> list[Outcome]:
+    """
+    Hold the lock of every folder of a fleet's tasks and call ``work`` with which are done, the locks held.
+
+    :param kind: ``run`` or ``dataset``
+    :param task_ids: the tasks' ids, one per folder
+    :param folders: the tasks' folders
+    :param work: called with one "done" flag per folder unless some folder is held by another runner (every
+        task "busy") or all are done (every task "skipped")
+    :return: one outcome per task
+    """
+    with ExitStack() as stack:
+        held = [stack.enter_context(task_lock(folder)) for folder in folders]
+        if not all(held):
+            return [Outcome(kind, task_id, "busy") for task_id in task_ids]
+        done = [is_done(folder) for folder in folders]
+        if all(done):
+            return [Outcome(kind, task_id, "skipped") for task_id in task_ids]
+        return work(done)
 
 
 def _execute_held(group: FleetGroup, root: str, start: float) -> list[Outcome]:
