@@ -3,7 +3,8 @@ The fleet's replay buffers (one per member, stored as stacked tensors) and each 
 
 Every member adds one transition per step (the fleet steps in lockstep and never stores a transition that
 crosses an episode boundary), so the members share the write position and the fill level, as K SB3
-``ReplayBuffer`` of the same size would; offline, each member reads its own dataset (or a shared one).
+``ReplayBuffer`` of the same size would; offline, each member reads its own dataset (or a shared one). DSBRM's
+buffers also hold each transition's second sample, as ``DoubleSampleReplayBuffer`` does.
 """
 
 from collections.abc import Sequence
@@ -12,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
-# spawn keys of a member's streams, children of SeedSequence(member seed)
+# spawn keys of a member's streams, children of SeedSequence(member seed) (the second samples' noise: fleet/envs.py)
 SAMPLING_STREAM = 101
 EXPLORATION_STREAM = 102
 
@@ -35,6 +36,42 @@ class FleetBatch(NamedTuple):
     rewards: th.Tensor
 
 
+class FleetDoubleBatch(NamedTuple):
+    """
+    One minibatch per member with each transition's second sample (r'', s'', done''), drawn from the same (s, a).
+
+    The first five fields are :class:`FleetBatch`'s, as ``DoubleSampleReplayBufferSamples`` extends SB3's samples.
+
+    :param observations: s, (K, B, obs_dim)
+    :param actions: a, (K, B, 1) int64
+    :param next_observations: s', (K, B, obs_dim)
+    :param dones: 1 where s' is terminal, (K, B, 1)
+    :param rewards: r', (K, B, 1)
+    :param second_next_observations: s'', (K, B, obs_dim)
+    :param second_dones: 1 where s'' is terminal, (K, B, 1)
+    :param second_rewards: r'', (K, B, 1)
+    """
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    second_next_observations: th.Tensor
+    second_dones: th.Tensor
+    second_rewards: th.Tensor
+
+    def first_sample(self) -> FleetBatch:
+        """(s, a, r', s', done')."""
+        return FleetBatch(self.observations, self.actions, self.next_observations, self.dones, self.rewards)
+
+    def second_sample(self) -> FleetBatch:
+        """The same (s, a) with the second sample's (r'', s'', done'') in place of the first's."""
+        return FleetBatch(
+            self.observations, self.actions, self.second_next_observations, self.second_dones, self.second_rewards
+        )
+
+
 class FleetReplayBuffer:
     """
     ``n_rows`` circular buffers of transitions, one per member (or one per dataset shared by members).
@@ -47,11 +84,17 @@ class FleetReplayBuffer:
     termination is stored with ``done = 0`` (the target bootstraps from s'), unless
     ``handle_timeout_termination=False``, which stores every episode end as terminal.
 
+    With ``second_sample`` (DSBRM) a row goes on with s'', r'', done'' (3 obs_dim + 5 floats), and :meth:`sample`
+    returns a :class:`FleetDoubleBatch`. The second sample is drawn at the first's elapsed step, so its time-limit
+    truncation is the first's: ``done''`` is its termination, or also the truncation without
+    ``handle_timeout_termination``, as ``DoubleSampleReplayBuffer`` reads it.
+
     :param n_rows: buffers (K online)
     :param buffer_size: transitions per buffer
     :param obs_dim: observation size
     :param device: where the buffers live
     :param handle_timeout_termination: bootstrap through time-limit truncations
+    :param second_sample: also store a second next state, reward and termination per transition
     """
 
     def __init__(
@@ -61,13 +104,17 @@ class FleetReplayBuffer:
         obs_dim: int,
         device: th.device | str = "cpu",
         handle_timeout_termination: bool = True,
+        second_sample: bool = False,
     ) -> None:
         self.n_rows = n_rows
         self.buffer_size = buffer_size
         self.obs_dim = obs_dim
         self.device = th.device(device)
         self.handle_timeout_termination = handle_timeout_termination
-        self.data = th.zeros(n_rows, buffer_size, 2 * obs_dim + 3, device=device)
+        self.second_sample = second_sample
+        # s, s', a, r', done' [, s'', r'', done'']
+        self.width = 2 * obs_dim + 3 + (obs_dim + 2 if second_sample else 0)
+        self.data = th.zeros(n_rows, buffer_size, self.width, device=device)
         self.pos = 0
         self.full = False
         # per-row fill level, for datasets of different lengths (None: all rows share pos / full)
@@ -85,6 +132,7 @@ class FleetReplayBuffer:
         rewards: np.ndarray,
         terminated: np.ndarray,
         truncated: np.ndarray,
+        second: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         """
         Store one transition in every buffer (arrays of shape (K, ...)).
@@ -95,11 +143,18 @@ class FleetReplayBuffer:
         :param rewards: r
         :param terminated: the episode ended in a terminal state
         :param truncated: the episode ended at the time limit
+        :param second: with ``second_sample``, the second sample's ``(s'', r'', terminated'')`` from the same (s, a)
         """
+        if (second is not None) != self.second_sample:
+            raise ValueError("a second sample is stored exactly when the buffer was made with second_sample=True")
         done = terminated if self.handle_timeout_termination else np.logical_or(terminated, truncated)
-        row = np.concatenate(
-            [observations, next_observations, np.stack([actions, rewards, done], axis=1)], axis=1, dtype=np.float32
-        )
+        columns = [observations, next_observations, np.stack([actions, rewards, done], axis=1)]
+        if second is not None:
+            second_observations, second_rewards, second_terminated = second
+            # drawn at the same elapsed step: the first's truncation is the second's
+            second_done = second_terminated if self.handle_timeout_termination else np.logical_or(second_terminated, truncated)
+            columns += [second_observations, np.stack([second_rewards, second_done], axis=1)]
+        row = np.concatenate(columns, axis=1, dtype=np.float32)
         self.data[:, self.pos] = th.from_numpy(row).to(self.device)
         self.pos += 1
         if self.pos == self.buffer_size:
@@ -125,30 +180,41 @@ class FleetReplayBuffer:
         :param rewards: r, (n,)
         :param dones: whether s' is terminal for the target, (n,)
         """
+        if self.second_sample:
+            raise ValueError("datasets hold no second samples: fill_row is for buffers without them")
         n = len(actions)
         columns = [observations.reshape(n, -1), next_observations.reshape(n, -1), np.stack([actions, rewards, dones], 1)]
         self.data[row, :n] = th.from_numpy(np.concatenate(columns, axis=1, dtype=np.float32)).to(self.device)
 
-    def sample(self, indices: th.Tensor, rows: th.Tensor | None = None) -> FleetBatch:
+    def sample(self, indices: th.Tensor, rows: th.Tensor | None = None) -> FleetBatch | FleetDoubleBatch:
         """
         Gather each member's transitions.
 
         :param indices: (K, B) positions in each member's buffer
         :param rows: (K,) the buffer row each member reads (default: row k for member k)
-        :return: the batch
+        :return: the batch, a :class:`FleetDoubleBatch` with ``second_sample``
         """
         if rows is None:
             rows = th.arange(indices.shape[0], device=indices.device)
         k, b = indices.shape
-        d = self.obs_dim
+        d, width = self.obs_dim, self.width
         flat = (indices + rows.unsqueeze(1) * self.buffer_size).view(-1)
-        batch = self.data.view(-1, 2 * d + 3).index_select(0, flat).view(k, b, 2 * d + 3)
-        return FleetBatch(
+        batch = self.data.view(-1, width).index_select(0, flat).view(k, b, width)
+        first = FleetBatch(
             batch[..., :d],
             batch[..., 2 * d : 2 * d + 1].long(),
             batch[..., d : 2 * d],
             batch[..., 2 * d + 2 : 2 * d + 3],
             batch[..., 2 * d + 1 : 2 * d + 2],
+        )
+        if not self.second_sample:
+            return first
+        second = 2 * d + 3  # where the second sample's columns start
+        return FleetDoubleBatch(
+            *first,
+            batch[..., second : second + d],
+            batch[..., second + d + 1 : second + d + 2],
+            batch[..., second + d : second + d + 1],
         )
 
     def member_arrays(self, row: int) -> dict[str, np.ndarray]:
@@ -156,18 +222,25 @@ class FleetReplayBuffer:
         Row ``row``'s stored transitions in insertion order, as numpy arrays.
 
         :param row: the buffer row
-        :return: ``observations``, ``next_observations``, ``actions``, ``rewards``, ``dones``
+        :return: ``observations``, ``next_observations``, ``actions``, ``rewards``, ``dones`` and, with
+            ``second_sample``, ``second_next_observations``, ``second_rewards``, ``second_dones``
         """
         size = self.size() if self.row_sizes is None else int(self.row_sizes[row])
         order = np.arange(size) if not self.full else (np.arange(self.buffer_size) + self.pos) % self.buffer_size
         data, d = self.data[row].cpu().numpy()[order], self.obs_dim
-        return {
+        arrays = {
             "observations": data[:, :d],
             "next_observations": data[:, d : 2 * d],
             "actions": data[:, 2 * d].astype(np.int64),
             "rewards": data[:, 2 * d + 1],
             "dones": data[:, 2 * d + 2],
         }
+        if self.second_sample:
+            second = 2 * d + 3
+            arrays["second_next_observations"] = data[:, second : second + d]
+            arrays["second_rewards"] = data[:, second + d]
+            arrays["second_dones"] = data[:, second + d + 1]
+        return arrays
 
     def state_dict(self) -> dict:
         """Everything, for a checkpoint."""

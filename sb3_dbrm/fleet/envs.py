@@ -19,7 +19,9 @@ stays ended until the caller resets it.
   about 1e-10 over a 500-step episode (under random actions, one of 32,000 observations differed).
 - Their ``step`` is vectorized over the members; only resets loop over the members being reset.
   The batched fleets also offer :meth:`BatchedFleetEnv.sample_next`, an independent second draw
-  of the next step, and the physical :attr:`BatchedFleetEnv.state`.
+  of the next step (with :meth:`BatchedFleetEnv.second_sample_noise`, the noise stream of
+  :class:`~sb3_dbrm.wrappers.DoubleSampleWrapper` over the noise wrapper, as DSBRM's runs stack
+  them), and the physical :attr:`BatchedFleetEnv.state`.
 
 Cost of one ``step`` in µs, noise 0 / 0.1 on every member (median over 1000 steps under random
 actions, best of three, with :func:`time_step`, on one of two shared and busy cores of the
@@ -54,6 +56,12 @@ from sb3_dbrm.envs.noisy import DEFAULT_NOISE_LEVEL, NOISY_ENVS
 from sb3_dbrm.wrappers import RandomActionWrapper
 
 _UINT32_MASK = 0xFFFFFFFF
+# spawn key, under SeedSequence(seed), of the generator of a member's action noise: the wrapper's reset(seed=s) seeds
+# it with SeedSequence(s).spawn(1)[0]
+NOISE_STREAM = (0,)
+# and of its second samples' noise: DoubleSampleWrapper's reset(seed=s) seeds its streams from SeedSequence(s).spawn(2)[1]
+# and gives the first of them to the noise wrapper below it (its only generator a classic-control step draws from)
+SECOND_SAMPLE_NOISE_STREAM = (1, 0)
 # numpy's Generator.random(): the top 53 bits of a raw 64-bit draw, scaled to [0, 1)
 _DOUBLE_SCALE = 1.0 / 9007199254740992.0
 
@@ -182,10 +190,17 @@ class ActionNoise:
     :param noise_levels: one noise level per member, shape (K,)
     :param action_space: the members' action space, ``Discrete(n, start)`` with 2 <= n < 2**32
     :param block_size: how many raw outputs each refill draws
+    :param stream: the spawn key of each member's generator under ``SeedSequence(seed)``: :data:`NOISE_STREAM`
+        (the wrapper's), or :data:`SECOND_SAMPLE_NOISE_STREAM` (the noise of DSBRM's second samples)
     """
 
     def __init__(
-        self, seeds: Sequence[int], noise_levels: np.ndarray, action_space: spaces.Discrete, block_size: int = 256
+        self,
+        seeds: Sequence[int],
+        noise_levels: np.ndarray,
+        action_space: spaces.Discrete,
+        block_size: int = 256,
+        stream: tuple[int, ...] = NOISE_STREAM,
     ) -> None:
         self.n, self.start = int(action_space.n), int(action_space.start)
         assert 2 <= self.n < 2**32, f"the batched noise supports Discrete(n) with 2 <= n < 2**32, got {action_space}"
@@ -194,7 +209,7 @@ class ActionNoise:
         self.levels = np.array(noise_levels, dtype=np.float64)
         self.members = np.flatnonzero(self.levels > 0)
         self.member_levels = self.levels[self.members]
-        self.generators = [np.random.default_rng(np.random.SeedSequence(seeds[k]).spawn(1)[0]) for k in self.members]
+        self.generators = [np.random.default_rng(np.random.SeedSequence(seeds[k], spawn_key=stream)) for k in self.members]
         self.block_size = block_size
         n_noisy = len(self.members)
         self.buffer = np.zeros((n_noisy, block_size), dtype=np.uint64)
@@ -367,8 +382,21 @@ class BatchedFleetEnv(FleetEnv):
         self._needs_reset = terminated | truncated
         return self._observations.copy(), rewards, terminated, truncated
 
+    def second_sample_noise(self) -> ActionNoise:
+        """
+        The members' own noise for :meth:`sample_next`, drawn as DSBRM's env stack draws its second samples' noise.
+
+        A :class:`~sb3_dbrm.wrappers.DoubleSampleWrapper` around the noise wrapper around ``gym.make(env_id)``
+        (the order of ``sb3_dbrm.experiments.runs.make_env``), reset with the member's seed, draws the noise of
+        its second samples from a stream of its own; these are the same draws, independent of the first
+        sample's noise. Its state is the caller's to checkpoint (:meth:`get_state` does not hold it).
+
+        :return: the noise, generators untouched
+        """
+        return ActionNoise(self.seeds, self.noise_levels, self.action_space, stream=SECOND_SAMPLE_NOISE_STREAM)
+
     def sample_next(
-        self, actions: np.ndarray, rng: np.random.Generator, return_executed: bool = False
+        self, actions: np.ndarray, rng: np.random.Generator | ActionNoise, return_executed: bool = False
     ) -> tuple[np.ndarray, ...]:
         """
         An independent draw of the next step from the current state, which stays as it is.
@@ -378,7 +406,8 @@ class BatchedFleetEnv(FleetEnv):
         With noise 0 the draw is the next step's (truncation aside, which the caller knows).
 
         :param actions: commanded actions, integer array of shape (K,)
-        :param rng: the generator of this draw's action noise
+        :param rng: the generator of this draw's action noise, or each member's own generator
+            (:meth:`second_sample_noise`, advanced by this call)
         :param return_executed: also return the executed actions
         :return: observations (K, obs_dim) float32, rewards (K,) float64, terminated (K,) bool
             [, executed actions (K,) int64]
@@ -386,7 +415,7 @@ class BatchedFleetEnv(FleetEnv):
         """
         actions = self._check_actions(actions)
         self._raise_if_ended(self._needs_reset)
-        executed = self._noise.sample(actions, rng)
+        executed = rng.apply(actions) if isinstance(rng, ActionNoise) else self._noise.sample(actions, rng)
         next_state, rewards, terminated = self._transition(self._state, executed)
         result = (self._observe(next_state), rewards, terminated)
         return (*result, executed) if return_executed else result

@@ -2,10 +2,12 @@
 K independent agents trained in lockstep in one process: each member is its SB3 algorithm, computed together.
 
 At the thesis's settings an SB3 step costs about a millisecond, almost all of it per-operation overhead; a
-fleet pays that overhead once for K members. Member k is exactly ``DQN`` / ``DBRM`` / ``PNormDBRM`` with the
-same hyperparameters (``tests/test_fleet.py`` holds each update against the SB3 class's ``train()``): its own
+fleet pays that overhead once for K members. Member k is exactly ``DQN`` / ``DoubleDQN`` / ``DBRM`` /
+``PNormDBRM`` / ``DSBRM`` with the same hyperparameters (``tests/test_fleet.py`` and
+``tests/test_fleet_dsbrm.py`` hold each update against the SB3 class's ``train()``): its own
 seed, network initialization (SB3's, from ``th.manual_seed(seed)``), replay buffer, minibatch stream,
-ε-greedy draws, gradient clipping by its own norm, Adam state and environment. What it shares with the others
+ε-greedy draws, gradient clipping by its own norm, Adam state and environment (and DSBRM's second samples, with
+their own noise). What it shares with the others
 is the clock: all members step, learn and are evaluated at the same timesteps.
 """
 
@@ -26,16 +28,18 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import ReplayBufferSamples, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule, get_device
 
+from sb3_dbrm.common.buffers import DoubleSampleReplayBuffer
 from sb3_dbrm.common.heads import QHeadNetwork, QHeadPolicy
 from sb3_dbrm.common.losses import huber_loss, power_mean_loss, squared_loss
 from sb3_dbrm.common.residuals import bellman_residuals
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.dbrm import DBRM
 from sb3_dbrm.double_dqn import DoubleDQN
+from sb3_dbrm.dsbrm import DSBRM
 from sb3_dbrm.fleet.backprop import StackedBackprop
 from sb3_dbrm.fleet.backprop import supports as supports_backprop
-from sb3_dbrm.fleet.buffers import FleetBatch, FleetReplayBuffer, MemberStreams
-from sb3_dbrm.fleet.envs import make_fleet_env
+from sb3_dbrm.fleet.buffers import FleetBatch, FleetDoubleBatch, FleetReplayBuffer, MemberStreams
+from sb3_dbrm.fleet.envs import ActionNoise, BatchedFleetEnv, make_fleet_env
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
 from sb3_dbrm.fleet.logs import MemberLogs
 from sb3_dbrm.fleet.networks import StackedAdam, StackedHead, StackedQNetwork, clip_member_grad_norms, member_linears
@@ -45,7 +49,13 @@ from sb3_dbrm.wrappers import RandomActionWrapper
 
 SelfFleet = TypeVar("SelfFleet", bound="Fleet")
 
-ALGORITHMS: dict[str, type[DQN]] = {"dqn": DQN, "double_dqn": DoubleDQN, "dbrm": DBRM, "pnorm_dbrm": PNormDBRM}
+ALGORITHMS: dict[str, type[DQN]] = {
+    "dqn": DQN,
+    "double_dqn": DoubleDQN,
+    "dbrm": DBRM,
+    "pnorm_dbrm": PNormDBRM,
+    "dsbrm": DSBRM,
+}
 # the algorithms with a target network (Huber loss, target synced every target_update_interval steps)
 Q_LEARNING = ("dqn", "double_dqn")
 # policy_kwargs of the Q-head (sb3_dbrm.common.heads): SB3's DQN takes them through QHeadPolicy
@@ -105,7 +115,12 @@ class Fleet:
     different steps), n-step returns, ``optimize_memory_usage``, custom replay buffers, optimizers other
     than Adam, non-flat observations, non-Discrete actions. Only DQN's target network uses ``tau``.
 
-    :param algo: ``"dqn"``, ``"dbrm"`` or ``"pnorm_dbrm"``
+    DSBRM draws each transition's second sample at every step, for every member, from the state before the
+    step and the commanded action, with its own noise (:meth:`~sb3_dbrm.fleet.envs.BatchedFleetEnv.sample_next`
+    and :meth:`~sb3_dbrm.fleet.envs.BatchedFleetEnv.second_sample_noise`: the draws of DSBRM's env stack),
+    so it needs a batched env (:data:`~sb3_dbrm.fleet.envs.BATCHED_ENV_IDS`) and trains online only.
+
+    :param algo: ``"dqn"``, ``"double_dqn"``, ``"dbrm"``, ``"pnorm_dbrm"`` or ``"dsbrm"``
     :param env: a registered env id (CartPole-v1, Acrobot-v1, MountainCar-v0 and their ``sb3_dbrm/Noisy*``
         versions step as numpy batches; any other id steps K gymnasium envs in a loop)
     :param seeds: the seeds of each variant
@@ -170,6 +185,8 @@ class Fleet:
 
         self.algo = algo
         self.algo_class = ALGORITHMS[algo]
+        # DSBRM: a second next state per transition, and the loss mean δ'·δ''
+        self.double_sample = issubclass(self.algo_class, DSBRM)
         self.env_id = env
         self.seeds_per_variant = [int(seed) for seed in seeds]
         self.vary = {key: list(values) for key, values in vary.items()}
@@ -205,6 +222,13 @@ class Fleet:
         self._read_settings()
         # checks the noise levels and the action space
         self.env = make_fleet_env(env, self.seeds, self.noise_levels, self.max_episode_steps)
+        if self.double_sample and not isinstance(self.env, BatchedFleetEnv):
+            self.env.close()
+            raise ValueError(
+                f"a {algo} fleet draws a second next state from each (s, a), which only the batched fleet envs offer "
+                f"(sample_next): {env} steps as {type(self.env).__name__}; batched: CartPole-v1, Acrobot-v1, "
+                "MountainCar-v0 and their sb3_dbrm/Noisy* versions"
+            )
         self._build()
 
     @staticmethod
@@ -212,7 +236,7 @@ class Fleet:
         if key == "p" and algo != "pnorm_dbrm":
             raise ValueError(f"`p` is a hyperparameter of pnorm_dbrm, not of {algo}")
         if key == "residual_weight" and algo in Q_LEARNING:
-            raise ValueError(f"`residual_weight` is a hyperparameter of dbrm and pnorm_dbrm, not of {algo}")
+            raise ValueError(f"`residual_weight` is a hyperparameter of dbrm, pnorm_dbrm and dsbrm, not of {algo}")
 
     def _read_settings(self) -> None:
         """The shared settings, from the template models (so exactly the SB3 class's reading of them)."""
@@ -307,6 +331,11 @@ class Fleet:
             self.seeds, self.batch_size, int(self.action_space.n), int(self.action_space.start), self.device
         )
         self.buffer: FleetReplayBuffer | None = None
+        # the noise of DSBRM's second samples: each member's own generator, apart from its first sample's
+        self._second_noise: ActionNoise | None = None
+        if self.double_sample:
+            assert isinstance(self.env, BatchedFleetEnv)
+            self._second_noise = self.env.second_sample_noise()
         self.logs = MemberLogs(k, self.stats_window_size)
         self.num_timesteps = 0
         self.n_updates = 0
@@ -326,18 +355,19 @@ class Fleet:
         self._dqn_residual = th.zeros(self.n_members, device=self.device)
         self._dqn_residual_count = 0
 
-    def member_losses(self, batch: FleetBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def member_losses(self, batch: FleetBatch | FleetDoubleBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
         Each member's objective on its own batch, as its SB3 class's ``train()`` computes it.
 
-        :param batch: one minibatch per member
-        :return: ``(losses (K,), δ (K, B), Q(s, a) (K, B, 1))``
+        :param batch: one minibatch per member (with its second samples for DSBRM)
+        :return: ``(losses (K,), δ (K, B), Q(s, a) (K, B, 1))``; DSBRM's δ is δ', the residual with s'
         """
-        k, b = batch.actions.shape[:2]
+        b = batch.actions.shape[1]
         if self.q_target is None:
-            # Q(s, ·) and Q(s', ·) of the same online network f, in one forward pass (DBRM's joint_q_values)
-            q_all = self.q_net(th.cat([batch.observations, batch.next_observations], dim=1))
-            q_values, next_q_values = q_all[:, :b], q_all[:, b:]
+            # Q(s, ·), Q(s', ·) (and Q(s'', ·)) of the same online network f, in one forward pass (joint_q_values)
+            second = [batch.second_next_observations] if isinstance(batch, FleetDoubleBatch) else []
+            q_all = self.q_net(th.cat([batch.observations, batch.next_observations, *second], dim=1))
+            q_values, next_q_values = q_all[:, :b], q_all[:, b : 2 * b]
         else:
             with th.no_grad():
                 next_q_values = self.q_target(batch.next_observations)
@@ -346,6 +376,24 @@ class Fleet:
                     next_q_values = next_q_values.gather(2, self.q_net(batch.next_observations).argmax(dim=2, keepdim=True))
             q_values = self.q_net(batch.observations)
         current_q = q_values.gather(2, batch.actions)
+        delta = self._residuals(current_q, next_q_values, batch)
+        if isinstance(batch, FleetDoubleBatch):
+            # δ'' with (r'', s''), the gradient through its max too, as DSBRM's _batch_loss
+            second_delta = self._residuals(current_q, q_all[:, 2 * b :], batch.second_sample())
+            # E[δ'·δ'' | s, a] = (f(s,a) - (Tf)(s,a))²: s' and s'' independent, the variance term of Eq. 3.3 cancels
+            return (delta * second_delta).mean(dim=1), delta, current_q
+        return self._objective(delta), delta, current_q
+
+    def _residuals(self, current_q: th.Tensor, next_q_values: th.Tensor, batch: FleetBatch | FleetDoubleBatch) -> th.Tensor:
+        """
+        δ of every member's batch, by :func:`~sb3_dbrm.common.residuals.bellman_residuals`.
+
+        :param current_q: Q(s, a), (K, B, 1)
+        :param next_q_values: Q(s', ·) of the network bootstrapped from, (K, B, n_actions)
+        :param batch: the batch (its first five fields: s, a, s', done, r)
+        :return: δ, (K, B)
+        """
+        k, b = batch.actions.shape[:2]
         flat = ReplayBufferSamples(
             batch.observations.view(k * b, -1),
             batch.actions.view(k * b, 1),
@@ -356,8 +404,7 @@ class Fleet:
         beta = self._beta_rows if isinstance(self.residual_weight, th.Tensor) else self.residual_weight
         # δ = f(s,a) - r - γ max_a' f(s',a'): the one definition, shared with the SB3 classes
         delta = bellman_residuals(current_q.view(k * b, 1), next_q_values.reshape(k * b, -1), flat, self.gamma, beta)
-        delta = delta.view(k, b)
-        return self._objective(delta), delta, current_q
+        return delta.view(k, b)
 
     def _objective(self, delta: th.Tensor) -> th.Tensor:
         """Each member's loss from its residuals δ (K, B), as its SB3 class's ``train()`` computes it."""
@@ -369,27 +416,31 @@ class Fleet:
             return power_mean_loss(delta, self.p)
         return squared_loss(delta)
 
-    def _backprop_losses(self, batch: FleetBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _backprop_losses(self, batch: FleetBatch | FleetDoubleBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
         :meth:`member_losses` and its backward pass by hand (:mod:`sb3_dbrm.fleet.backprop`): the same gradient.
 
         δ's value is computed as :func:`bellman_residuals` computes it; d loss / d δ comes from autograd on the
         (K, B) residuals; d δ / d Q is 1 at (s, a) and -γ (1 - done) β at (s', argmax) (the index ``max``'s own
-        backward routes to).
+        backward routes to). DSBRM's d loss / d δ' is δ'' / B and d loss / d δ'' is δ' / B, each routed the same
+        way through its own next state.
         """
         assert self._backprop is not None
         k, b = batch.actions.shape[:2]
         two_sided = self.q_target is None  # DBRM: Q(s, ·) and Q(s', ·) of the online network in one pass
         # Double DQN needs the online network's Q(s', ·) too (no gradient flows through it)
         both = two_sided or self.algo == "double_dqn"
-        inputs = self._backprop.inputs(2 * b if both else b, batch.observations)
+        double = isinstance(batch, FleetDoubleBatch)  # DSBRM: Q(s'', ·) in the same pass
+        inputs = self._backprop.inputs((3 if double else 2 if both else 1) * b, batch.observations)
         inputs[:, :b].copy_(batch.observations)
         if both:
-            inputs[:, b:].copy_(batch.next_observations)
+            inputs[:, b : 2 * b].copy_(batch.next_observations)
+        if isinstance(batch, FleetDoubleBatch):
+            inputs[:, 2 * b :].copy_(batch.second_next_observations)
         q_all = self._backprop.forward()
         q_values = q_all[:, :b]
         if two_sided:
-            next_max, next_argmax = q_all[:, b:].max(dim=2, keepdim=True)
+            next_max, next_argmax = q_all[:, b : 2 * b].max(dim=2, keepdim=True)
         else:
             assert self._target_pass is not None
             self._target_pass.inputs(b, batch.next_observations).copy_(batch.next_observations)
@@ -401,28 +452,39 @@ class Fleet:
         current_q = q_values.gather(2, batch.actions)
         bootstrap = (1 - batch.dones) * self.gamma
         delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
-        leaf = delta.detach().requires_grad_()
-        losses = self._objective(leaf)
-        (grad_delta,) = th.autograd.grad(losses.sum(), leaf)
+        if isinstance(batch, FleetDoubleBatch):
+            second_max, second_argmax = q_all[:, 2 * b :].max(dim=2, keepdim=True)
+            second_bootstrap = (1 - batch.second_dones) * self.gamma
+            second_delta = (current_q - batch.second_rewards - second_bootstrap * second_max).view(k, b)
+            # mean δ'·δ'': each residual's gradient is the other's value over B
+            losses = (delta * second_delta).mean(dim=1)
+            grad_delta, grad_second = (second_delta / b).unsqueeze(2), (delta / b).unsqueeze(2)
+        else:
+            leaf = delta.detach().requires_grad_()
+            losses = self._objective(leaf)
+            (grad_delta,) = th.autograd.grad(losses.sum(), leaf)
+            grad_delta = grad_delta.unsqueeze(2)
         grad_q = self._grad_q
         if grad_q is None or grad_q.shape != q_all.shape:
             grad_q = self._grad_q = th.zeros_like(q_all)
         else:
             grad_q.zero_()
-        grad_delta = grad_delta.unsqueeze(2)
-        grad_q[:, :b].scatter_(2, batch.actions, grad_delta)
+        grad_q[:, :b].scatter_(2, batch.actions, grad_delta + grad_second if double else grad_delta)
         if two_sided:
             beta = self._beta_members if isinstance(self.residual_weight, th.Tensor) else self.residual_weight
-            weight = bootstrap if isinstance(beta, float) and beta == 1.0 else bootstrap * beta
-            grad_q[:, b:].scatter_(2, next_argmax, -(grad_delta * weight))
+            unit = isinstance(beta, float) and beta == 1.0
+            grad_q[:, b : 2 * b].scatter_(2, next_argmax, -(grad_delta * (bootstrap if unit else bootstrap * beta)))
+            if double:
+                weight = second_bootstrap if unit else second_bootstrap * beta
+                grad_q[:, 2 * b :].scatter_(2, second_argmax, -(grad_second * weight))
         self._backprop.backward(grad_q)
         return losses.detach(), delta, current_q
 
-    def update(self, batch: FleetBatch) -> None:
+    def update(self, batch: FleetBatch | FleetDoubleBatch) -> None:
         """
         One gradient step of every member on its own batch: loss, backward, clipping by its own norm, Adam.
 
-        :param batch: one minibatch per member
+        :param batch: one minibatch per member (with its second samples for DSBRM)
         """
         if self._backprop is not None:
             losses, delta, current_q = self._backprop_losses(batch)
@@ -561,7 +623,7 @@ class Fleet:
         if self.buffer is None:
             obs_dim = self.obs_dim
             self.buffer = FleetReplayBuffer(
-                self.n_members, self.buffer_size, obs_dim, self.device, self.handle_timeout_termination
+                self.n_members, self.buffer_size, obs_dim, self.device, self.handle_timeout_termination, self.double_sample
             )
         resumed = self._try_resume(checkpoint_dir, "online", total_timesteps, evaluation)
         if not resumed:
@@ -589,13 +651,19 @@ class Fleet:
         assert self.buffer is not None
         observations = self._observations
         actions = self._actions(observations)
+        second = None
+        if self._second_noise is not None:
+            assert isinstance(self.env, BatchedFleetEnv)
+            # DSBRM's s'' ~ P(s, a): from the state before the step and the commanded action, with its own noise
+            # draw, before the env steps (as DoubleSampleWrapper draws it from a snapshot)
+            second = self.env.sample_next(actions, self._second_noise)
         next_observations, rewards, terminated, truncated = self.env.step(actions)
         self.num_timesteps += 1
         self._episode_returns += rewards
         self._episode_lengths += 1
         if evaluation is not None and evaluation.due(self.num_timesteps):
             self._evaluate(evaluation)
-        self.buffer.add(observations, next_observations, actions, rewards, terminated, truncated)
+        self.buffer.add(observations, next_observations, actions, rewards, terminated, truncated, second)
         if recorder is not None:
             recorder(self.num_timesteps - 1, observations, actions, rewards, next_observations, terminated, truncated)
         ended = terminated | truncated
@@ -649,6 +717,8 @@ class Fleet:
         :return: the fleet
         """
         self._check_run_args(gradient_steps, log_interval, checkpoint_dir, checkpoint_interval)
+        if self.double_sample:
+            raise ValueError(f"{self.algo} needs a second next state per transition, which datasets lack; train it online")
         self.mode = "offline"
         self._load_datasets(datasets)
         assert self.buffer is not None
@@ -792,6 +862,7 @@ class Fleet:
             "train_stats": (self._train_stats, self._train_stats_count, self._dqn_residual, self._dqn_residual_count),
             "terminations": self.terminations,
             "evaluation": self._evaluation_state,
+            "second_noise": None if self._second_noise is None else self._second_noise.get_state(),
         }
         if self.mode == "online":
             state["env"] = self.env.get_state()
@@ -839,6 +910,8 @@ class Fleet:
             self.q_target.load_state_dict(state["q_target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.streams.load_state_dict(state["streams"])
+        if self._second_noise is not None:
+            self._second_noise.set_state(state["second_noise"])
         if mode == "online":
             assert self.buffer is not None
             self.buffer.load_state_dict(state["buffer"])
@@ -860,7 +933,8 @@ class Fleet:
         Member k as an ordinary SB3 model of its class: weights, Adam state, replay buffer (online) and counters.
 
         :param k: the member
-        :return: a ``DQN``, ``DBRM`` or ``PNormDBRM`` to predict with, evaluate, save or train on
+        :return: a model of the fleet's class (``DQN``, ``DoubleDQN``, ``DBRM``, ``PNormDBRM``, ``DSBRM``) to predict
+            with, evaluate, save or train on
         """
         if not 0 <= k < self.n_members:
             raise IndexError(f"member {k} out of range: the fleet has {self.n_members} members")
@@ -895,6 +969,11 @@ class Fleet:
             replay.actions[:n, 0, 0] = arrays["actions"]
             replay.rewards[:n, 0] = arrays["rewards"]
             replay.dones[:n, 0] = arrays["dones"]
+            if isinstance(replay, DoubleSampleReplayBuffer):
+                # stored as read (timeouts 0): the termination the target sees, as for the first sample
+                replay.second_next_observations[:n, 0] = arrays["second_next_observations"]
+                replay.second_rewards[:n, 0] = arrays["second_rewards"]
+                replay.second_dones[:n, 0] = arrays["second_dones"]
             replay.pos, replay.full = n % replay.buffer_size, n == replay.buffer_size
         model.num_timesteps = self.num_timesteps
         model._n_updates = self.n_updates
@@ -905,7 +984,7 @@ class Fleet:
 
     def save(self, path: str | os.PathLike) -> list[Path]:
         """
-        Save every member as an SB3 zip (``<path>/<name>.zip``), loadable by ``DQN.load`` / ``DBRM.load`` / ``PNormDBRM.load``.
+        Save every member as an SB3 zip (``<path>/<name>.zip``), loadable by its class's ``load`` (``DSBRM.load``, ...).
 
         :param path: the folder
         :return: the files written
