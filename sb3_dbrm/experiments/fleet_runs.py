@@ -9,7 +9,8 @@ written as :mod:`sb3_dbrm.experiments.runs` writes it (config, TensorBoard, eval
 done marker last), so reports, resumption and ``--engine sb3`` read and mix them alike. A fleet holds the locks
 of all its runs' folders while it trains and checkpoints under ``<root>/<sweep>/.fleets/<group>``: a killed
 sweep restarted with the same command resumes each fleet from its last checkpoint, which is deleted once
-every run of the fleet is marked done.
+every run of the fleet is marked done. DSBRM's runs go to fleets on the envs that step as numpy batches
+(:data:`~sb3_dbrm.fleet.envs.BATCHED_ENV_IDS`), whose fleets draw its second samples; on others they train alone.
 """
 
 import hashlib
@@ -27,6 +28,7 @@ from typing import Any
 
 import torch as th
 
+from sb3_dbrm import DSBRM
 from sb3_dbrm.common.diagnostics import value_calibration
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.runs import Outcome, load_dataset, make_env, model_kwargs, run_folder
@@ -42,6 +44,7 @@ from sb3_dbrm.experiments.storage import (
     wipe,
 )
 from sb3_dbrm.fleet import Fleet, FleetEvaluation
+from sb3_dbrm.fleet.envs import BATCHED_ENV_IDS
 from sb3_dbrm.fleet.fleet import ALGORITHMS as FLEET_ALGORITHMS
 from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, SUPPORTED_HYPERPARAMS, VARY_KEYS
 
@@ -75,6 +78,8 @@ def fleet_supports(run: RunConfig) -> bool:
     """Whether the fleet engine can train this run (otherwise the sweep trains it as one SB3 model)."""
     if run.algo not in FLEET_ALGORITHMS:
         return False
+    if issubclass(FLEET_ALGORITHMS[run.algo], DSBRM) and run.env_id not in BATCHED_ENV_IDS:
+        return False  # its second samples come from a batched fleet env's sample_next
     policy, kwargs = model_kwargs(run.hyperparams)
     if policy != "MlpPolicy" or set(kwargs) - set(SUPPORTED_HYPERPARAMS):
         return False
