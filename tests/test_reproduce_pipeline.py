@@ -4,6 +4,8 @@ which runs a report reads, what it says of unfinished sweeps, the settings it st
 """
 
 import re
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +14,7 @@ import pytest
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
 from sb3_dbrm.experiments import reproduce as reproduce_module
+from sb3_dbrm.experiments.record import Record
 from sb3_dbrm.experiments.reproduce import (
     EXPERIMENTS,
     FLEET_ONLINE_RATE,
@@ -226,3 +229,119 @@ def test_no_progress_shows_no_bars(tmp_path, monkeypatch, capsys):
     assert main(["onpolicy", "--profile", "smoke", "--out", str(tmp_path), "--no-progress"]) == 0
     captured = capsys.readouterr()
     assert captured.err == "" and "Planned compute" in captured.out
+
+
+# ---- the record: results.csv and the files beside it stand in for run folders that are gone --------------------
+
+
+def test_the_record_stands_in_for_run_folders_that_are_gone(tmp_path):
+    # a report from finished folders, then the folders deleted (a fresh clone has only the committed files)
+    for run in profile_spec("onpolicy", "smoke").runs:
+        finish(run, tmp_path / "runs")
+    (first,) = reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
+    runs = pd.read_csv(tmp_path / "runs.csv")
+    assert len(runs) == 12 and runs["seconds"].eq(2.0).all()
+    shutil.rmtree(tmp_path / "runs")
+    (again,) = reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
+    assert again.progress is None and [c.evidence for c in again.claims] == [c.evidence for c in first.claims]
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "report only, 12 runs done (12 from results.csv) | 0.0 | 0.4 |" in report
+    assert len(pd.read_csv(tmp_path / "results.csv")) == 12 * 3
+
+
+def test_recorded_runs_are_not_trained_again(tmp_path, monkeypatch):
+    runs = profile_spec("onpolicy", "smoke").runs
+    for run in runs[:5]:
+        finish(run, tmp_path / "runs")
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
+    shutil.rmtree(tmp_path / "runs")
+    trained = []
+
+    def run_sweep(spec, root, *args, **kwargs):
+        trained.extend(run.run_id for run in spec.runs)
+        for run in spec.runs:
+            finish(run, root)
+        return SweepReport([], 0, root / spec.name / "results.csv")
+
+    monkeypatch.setattr(reproduce_module, "run_sweep", run_sweep)
+    (section,) = reproduce(["onpolicy"], "smoke", tmp_path, workers=1, progress=False)
+    assert trained == [run.run_id for run in runs[5:]] and section.progress is None
+    assert "5 runs reused (5 from results.csv)" in (tmp_path / "REPORT.md").read_text()
+
+
+def test_a_run_of_another_length_in_the_record_is_not_finished(tmp_path):
+    spec = profile_spec("onpolicy", "smoke")
+    for run in spec.runs:
+        finish(run, tmp_path / "runs")
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
+    record = Record.read(tmp_path)
+    assert record.finished(spec) == {run.run_id for run in spec.runs}
+    longer = replace(spec, runs=[replace(run, n_timesteps=2 * run.n_timesteps) for run in spec.runs])
+    fewer = replace(spec, runs=[replace(run, n_evals=run.n_evals + 1) for run in spec.runs])
+    assert record.finished(longer) == set() and record.finished(fewer) == set()
+
+
+def test_a_report_of_some_experiments_keeps_the_recorded_rows_of_the_others(tmp_path):
+    for run in profile_spec("onpolicy", "smoke").runs:
+        finish(run, tmp_path / "runs")
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
+    shutil.rmtree(tmp_path / "runs")
+    reproduce(["chain"], "smoke", tmp_path, workers=1, train=False)
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert set(results["sweep"]) == {"onpolicy"} and len(results) == 12 * 3
+    assert len(pd.read_csv(tmp_path / "runs.csv")) == 12
+
+
+def _noise_record(tmp_path: Path) -> pd.DataFrame:
+    """Finish the smoke noise sweeps' runs and record them, then delete their folders; their (sweep, run_id)."""
+    for name in ("noise", "noise_envs"):
+        for run in profile_spec(name, "smoke").runs:
+            finish(run, tmp_path / "runs", final=-100.0 if run.env_id == "MountainCar-v0" else 100.0)
+    job = Reproduction(tmp_path, "smoke", workers=1, train=False)
+    job.sweep("noise"), job.sweep("noise_envs")
+    job.write_record()
+    shutil.rmtree(tmp_path / "runs")
+    return pd.read_csv(tmp_path / "results.csv")[["sweep", "run_id"]].drop_duplicates()
+
+
+def test_the_noise_section_without_recorded_bias_terms_or_models_says_so(tmp_path):
+    keys = _noise_record(tmp_path)
+    (section,) = reproduce(["noise"], "smoke", tmp_path, workers=1, train=False)
+    assert section.progress == f"0 of {len(keys)} bias terms done" and not section.claims
+    assert "need their models: run without --report-only" in section.markdown
+
+
+def test_the_noise_section_reads_recorded_bias_terms(tmp_path):
+    keys = _noise_record(tmp_path)
+    write_csv(keys.assign(bias_term=0.5, epsilon_dtmn=0.25), tmp_path / "bias_terms.csv")
+    (section,) = reproduce(["noise"], "smoke", tmp_path, workers=1, train=False)
+    assert section.progress is None and section.claims
+    assert "| 0.5 [0.5, 0.5] | 0.25 |" in section.markdown
+    assert len(pd.read_csv(tmp_path / "bias_terms.csv")) == len(keys)  # written back whole
+
+
+def test_a_recorded_run_trained_again_for_its_model_is_checked_against_its_record(tmp_path, monkeypatch):
+    spec = profile_spec("onpolicy", "smoke")
+    for run in spec.runs:
+        finish(run, tmp_path / "runs")
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
+    shutil.rmtree(tmp_path / "runs")
+    job = Reproduction(tmp_path, "smoke", workers=1)
+
+    def train(name, sub, advance=True):  # the same evaluations for seed 0, others for seed 1
+        for run in sub.runs:
+            finish(run, job.root, final=100.0 if run.seed == 0 else 55.0)
+        return SweepReport([], 0, job.root / sub.name / "results.csv")
+
+    monkeypatch.setattr(job, "_train", train)
+    frame = job.sweep("onpolicy")
+    assert len(frame) == 12 * 3 and job.done["onpolicy"] == (12, 12)
+    wanted = {run.run_id for run in spec.runs if run.algo == "dbrm" and run.env_id == "Acrobot-v1"}
+    assert job.with_models("onpolicy", wanted)
+    assert all((run_folder(job.root, run) / DONE_FILE).exists() == (run.run_id in wanted) for run in spec.runs)
+    assert job.mismatches == [("onpolicy", run.run_id) for run in spec.runs if run.run_id in wanted and run.seed == 1]
+    assert job.done["onpolicy"] == (12, 12) and len(job.frames["onpolicy"]) == 12 * 3
+    # without training, a model that is gone is reported as such
+    report_only = Reproduction(tmp_path, "smoke", workers=1, train=False)
+    report_only.sweep("onpolicy")
+    assert report_only.with_models("onpolicy", wanted) and not report_only.with_models("onpolicy", {spec.runs[0].run_id})

@@ -143,11 +143,13 @@ def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]
         message = f"{type(error).__name__}: {error}"
         seconds = time.perf_counter() - start
         return [Outcome("dataset", dataset.dataset_id, "failed", seconds, error=message) for dataset in group.datasets]
-    seconds = time.perf_counter() - start
+    fleet_seconds = time.perf_counter() - start
+    seconds = fleet_seconds / len(group.datasets)  # each dataset's share, as for the runs of a fleet
     outcomes = []
     for folder, dataset, summary in zip(folders, group.datasets, summaries, strict=True):
         marker = {"summary": summary, "seconds": seconds, "host": socket.gethostname(), "pid": os.getpid()}
         marker.update(finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"), engine="fleet", fleet=group.group_id)
+        marker["fleet_seconds"] = fleet_seconds
         atomic_write_json(folder / DONE_FILE, marker)
         outcomes.append(Outcome("dataset", dataset.dataset_id, "done", seconds, summary))
     # every dataset is marked done: the records and the fleet's checkpoint have no more use

@@ -197,11 +197,14 @@ def _execute_held(group: FleetGroup, root: str, start: float) -> list[Outcome]:
             atomic_write_bytes(folder / "error.txt", traceback.format_exc().encode())
         message = f"{type(error).__name__}: {error}"
         return [Outcome("run", run.run_id, "failed", time.perf_counter() - start, error=message) for run in group.runs]
-    seconds = time.perf_counter() - start
+    fleet_seconds = time.perf_counter() - start
+    # each run's share of the fleet's wall clock, so that a sweep's runs sum to the time it took, not K times it
+    seconds = fleet_seconds / len(group.runs)
     outcomes = []
     for folder, run, summary in zip(folders, group.runs, summaries, strict=True):
         marker = {"summary": summary, "seconds": seconds, "host": socket.gethostname(), "pid": os.getpid()}
         marker.update(finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"), engine="fleet", fleet=group.group_id)
+        marker["fleet_seconds"] = fleet_seconds
         atomic_write_json(folder / DONE_FILE, marker)
         outcomes.append(Outcome("run", run.run_id, "done", seconds, summary))
     # every run is marked done: the checkpoint (buffers included, up to hundreds of MB) has no more use

@@ -17,7 +17,7 @@ import os
 import sys
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,8 @@ from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
 from sb3_dbrm.experiments.fleet_datasets import fleet_collects, group_datasets
 from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
-from sb3_dbrm.experiments.results import collect_results, write_csv
+from sb3_dbrm.experiments.record import KEY, Record, same_evaluations, write_record
+from sb3_dbrm.experiments.results import collect_results
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
@@ -333,7 +334,14 @@ def _makespan(seconds: list[float], parallel: int) -> float:
     return max(sum(seconds) / parallel, max(seconds)) if seconds else 0.0
 
 
-def plan_sweep(experiment: str, spec: SweepSpec, root: str | os.PathLike, workers: int, engine: str) -> SweepPlan:
+def plan_sweep(
+    experiment: str,
+    spec: SweepSpec,
+    root: str | os.PathLike,
+    workers: int,
+    engine: str,
+    recorded: Iterable[str] = (),
+) -> SweepPlan:
     """
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
 
@@ -348,9 +356,11 @@ def plan_sweep(experiment: str, spec: SweepSpec, root: str | os.PathLike, worker
     :param root: the output root (``OUT/runs``): finished runs and datasets there are not counted
     :param workers: parallel tasks
     :param engine: ``fleet`` or ``sb3``
+    :param recorded: the run ids finished in the output folder's record (``results.csv``), not counted either
     :return: the plan
     """
-    pending = [run for run in spec.runs if not is_done(run_folder(root, run))]
+    recorded = set(recorded)
+    pending = [run for run in spec.runs if run.run_id not in recorded and not is_done(run_folder(root, run))]
     needed = {run.dataset.dataset_id: run.dataset for run in pending if run.dataset is not None}
     datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
     agent_steps = gradient_steps = 0
@@ -403,8 +413,12 @@ def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: 
     for experiment in experiments:
         for name in experiment_sweeps(experiment):
             first.setdefault(name, experiment)
-    root = Path(out) / "runs"
-    return [plan_sweep(first[name], profile_spec(name, profile), root, workers, engine) for name in first]
+    root, record = Path(out) / "runs", Record.read(out)
+    plans = []
+    for name, experiment in first.items():
+        spec = profile_spec(name, profile)
+        plans.append(plan_sweep(experiment, spec, root, workers, engine, record.finished(spec)))
+    return plans
 
 
 def _duration(seconds: float) -> str:
@@ -501,11 +515,9 @@ def settings_text(specs: Iterable[SweepSpec]) -> str:
     )
 
 
-def _run_seconds(spec: SweepSpec, root: Path) -> float:
-    """Wall-clock seconds of every finished run and dataset of a sweep, as recorded when each finished."""
-    folders = {run_folder(root, run) for run in spec.runs}
-    folders |= {dataset_folder(root, run.dataset) for run in spec.runs if run.dataset is not None}
-    return sum(read_json(folder / DONE_FILE).get("seconds", 0.0) for folder in folders if is_done(folder))
+def _seconds(folder: Path) -> float:
+    """The wall-clock seconds a finished run or dataset recorded (its share of its fleet's)."""
+    return float(read_json(folder / DONE_FILE).get("seconds", 0.0))
 
 
 class Reproduction:
@@ -519,6 +531,10 @@ class Reproduction:
     :param address: Ray cluster address
     :param engine: ``fleet`` or ``sb3``
     :param train: run the sweeps' unfinished runs; ``False`` reports on the runs finished so far, training nothing
+
+    The runs finished are those done under ``out/runs`` and those of the output folder's record
+    (:mod:`~sb3_dbrm.experiments.record`: ``results.csv`` and the files beside it, committed where the run folders
+    are not), which are not trained again unless a section needs a model that is gone.
     """
 
     def __init__(
@@ -544,6 +560,13 @@ class Reproduction:
         self.run_seconds: dict[str, float] = {}
         self.specs: dict[str, SweepSpec] = {}
         self.chain_updates, self.chain_lr = CHAIN_UPDATES, CHAIN_LEARNING_RATE
+        self.record = Record.read(out)
+        self.recorded: dict[str, set[str]] = {}  # sweep -> the run ids taken from the record, not from folders
+        self.run_seconds_by_run: dict[tuple[str, str], float] = {}
+        self.bias: pd.DataFrame | None = None
+        self.drift_frame: pd.DataFrame | None = None
+        # runs trained again for their models whose evaluations differ from the recorded ones (sweep, run_id)
+        self.mismatches: list[tuple[str, str]] = []
 
     def sweep(self, name: str) -> pd.DataFrame:
         """
@@ -555,28 +578,142 @@ class Reproduction:
         if name not in self.frames:
             spec = self.specs[name] = profile_spec(name, self.profile)
             start = time.perf_counter()
+            in_folders = {run.run_id for run in spec.runs if is_done(run_folder(self.root, run))}
+            self.recorded[name] = self.record.finished(spec) - in_folders
+            n_reused = len(in_folders)
             if self.train:
-                report = run_sweep(
-                    spec,
-                    self.root,
-                    self.workers,
-                    self.executor,
-                    self.address,
-                    engine=self.engine,
-                    display=self.display,
-                    on_outcome=functools.partial(self._advance, name),
-                )
-                if report.failed:
-                    raise RuntimeError(f"{name}: {len(report.failed)} runs failed: {report.failed[0].error}")
-            n_done = sum(is_done(run_folder(self.root, run)) for run in spec.runs)
-            self.done[name] = (n_done, len(spec.runs))
+                todo = [run for run in spec.runs if run.run_id not in self.recorded[name]]
+                n_reused = self._train(name, replace(spec, runs=todo)).n_skipped
             self.seconds[name] = time.perf_counter() - start
-            reused = f"{report.n_skipped} runs reused" if self.train else f"report only, {n_done} runs done"
+            self._collect(name)
+            n_done = self.done[name][0]
+            from_record = f" ({len(self.recorded[name])} from results.csv)" if self.recorded[name] else ""
+            if self.train:
+                reused = f"{n_reused + len(self.recorded[name])} runs reused{from_record}"
+            else:
+                reused = f"report only, {n_done} runs done{from_record}"
             self.descriptions[name] = _describe_spec(spec, spec.raw) + f"; {reused}"
-            self.run_seconds[name] = _run_seconds(spec, self.root)
-            # only this profile's runs: the folder may hold others' (a quick report written where thesis runs are)
-            self.frames[name] = collect_results(self.root / spec.name, [run.run_id for run in spec.runs])
         return self.frames[name]
+
+    def _train(self, name: str, spec: SweepSpec, advance: bool = True):  # -> sweep.SweepReport
+        """
+        Run the unfinished runs of ``spec`` (a sweep or some of its runs), failing loudly if any fails.
+
+        :param name: a key of :data:`SPEC_FILES`
+        :param spec: the runs to train
+        :param advance: count them on the experiments' bars (not for recorded runs trained again: counted already)
+        """
+        report = run_sweep(
+            spec,
+            self.root,
+            self.workers,
+            self.executor,
+            self.address,
+            engine=self.engine,
+            display=self.display,
+            on_outcome=functools.partial(self._advance, name) if advance else None,
+        )
+        if report.failed:
+            raise RuntimeError(f"{name}: {len(report.failed)} runs failed: {report.failed[0].error}")
+        return report
+
+    def _collect(self, name: str) -> None:
+        """The rows, counts and seconds of a sweep's finished runs: from their folders, else from the record."""
+        spec = self.specs[name]
+        in_folders = {run.run_id for run in spec.runs if is_done(run_folder(self.root, run))}
+        self.recorded[name] -= in_folders
+        # only this profile's runs: the folder may hold others' (a quick report written where thesis runs are)
+        frames = [
+            collect_results(self.root / spec.name, sorted(in_folders)),
+            self.record.rows(spec.name, self.recorded[name]),
+        ]
+        frames = [frame for frame in frames if not frame.empty]
+        self.frames[name] = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+        self.done[name] = (len(in_folders) + len(self.recorded[name]), len(spec.runs))
+        for run in spec.runs:
+            key = (spec.name, run.run_id)
+            if run.run_id in in_folders:
+                self.run_seconds_by_run[key] = _seconds(run_folder(self.root, run))
+                if run.dataset is not None and is_done(dataset_folder(self.root, run.dataset)):
+                    # a dataset's time goes to the first run reading it (it is collected once)
+                    dataset_key = (spec.name, f"dataset:{run.dataset.dataset_id}")
+                    self.run_seconds_by_run[dataset_key] = _seconds(dataset_folder(self.root, run.dataset))
+            elif key in self.record.seconds:
+                self.run_seconds_by_run[key] = self.record.seconds[key]
+            dataset_key = (spec.name, f"dataset:{run.dataset.dataset_id}") if run.dataset is not None else None
+            if dataset_key in self.record.seconds and dataset_key not in self.run_seconds_by_run:
+                self.run_seconds_by_run[dataset_key] = self.record.seconds[dataset_key]
+        self.run_seconds[name] = sum(value for (sweep, _), value in self.run_seconds_by_run.items() if sweep == spec.name)
+
+    def run_minutes(self, name: str) -> str:
+        """
+        The report's "minutes, sum over runs" of a sweep (or of a step with no runs: its own minutes).
+
+        :param name: a key of :data:`SPEC_FILES`, or ``chain``, ``bias``, ``drift``
+        :return: the minutes, with ``(k of n runs timed)`` where some finished runs have no recorded wall clock
+            (runs recorded before ``runs.csv`` existed), or ``not recorded`` where none has
+        """
+        if name not in self.specs:
+            return f"{self.seconds.get(name, 0.0) / 60:.1f}"
+        spec, n_done = self.specs[name], self.done[name][0]
+        timed = sum((spec.name, run.run_id) in self.run_seconds_by_run for run in spec.runs)
+        if n_done and not timed:
+            return "not recorded"
+        minutes = f"{self.run_seconds[name] / 60:.1f}"
+        return minutes + (f" ({timed} of {n_done} runs timed)" if timed < n_done else "")
+
+    def with_models(self, name: str, run_ids: set[str]) -> bool:
+        """
+        Make sure the final models of some runs of a sweep are on disk, training again the recorded ones.
+
+        A recorded run trained again must give its recorded evaluations (training is deterministic per seed on
+        the CPU); one that does not is kept, with its new rows, and listed in :attr:`mismatches`.
+
+        :param name: a key of :data:`SPEC_FILES` (swept already)
+        :param run_ids: the runs
+        :return: ``False`` if some model is missing and this reproduction does not train (``--report-only``)
+        """
+        spec = self.specs[name]
+        missing = [run for run in spec.runs if run.run_id in run_ids and not is_done(run_folder(self.root, run))]
+        if not missing:
+            return True
+        if not self.train:
+            return False
+        recorded = self.record.rows(spec.name, {run.run_id for run in missing})
+        start = time.perf_counter()
+        self._train(name, replace(spec, runs=missing), advance=False)
+        self.seconds[name] += time.perf_counter() - start
+        self._collect(name)
+        trained = self.frames[name]
+        for run in missing:
+            old = recorded[recorded["run_id"] == run.run_id]
+            if len(old) and not same_evaluations(trained[trained["run_id"] == run.run_id], old):
+                self.mismatches.append((spec.name, run.run_id))
+        return True
+
+    def write_record(self) -> None:
+        """
+        Write the output folder's record: what this invocation reported, and what the record held of the rest.
+
+        A sweep of this invocation replaces its rows; the record's rows of other sweeps (experiments not in this
+        invocation) are kept, so that ``reproduce noise`` does not drop the on-policy rows a later report needs.
+        """
+        swept = {self.specs[name].name for name in self.frames}
+        kept = self.record.results
+        if not kept.empty:
+            kept = kept[~kept["sweep"].isin(swept)]
+        frames = [frame for frame in (kept, *self.frames.values()) if not frame.empty]
+        results = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+        seconds = {key: value for key, value in self.record.seconds.items() if key[0] not in swept}
+        seconds.update(self.run_seconds_by_run)
+        bias = self.record.bias
+        if self.bias is not None and bias.empty:
+            bias = self.bias
+        elif self.bias is not None:
+            measured = set(zip(self.bias["sweep"], self.bias["run_id"], strict=True))
+            others = bias[[key not in measured for key in zip(bias["sweep"], bias["run_id"], strict=True)]]
+            bias = pd.concat([frame for frame in (others, self.bias) if not frame.empty], ignore_index=True)
+        write_record(self.out, results, seconds, bias, self.drift_frame)
 
     def add_bars(self, experiments: list[str]) -> None:
         """
@@ -586,9 +723,11 @@ class Reproduction:
         """
         assert self.display is not None
         for experiment in experiments:
-            runs = [run for name in experiment_sweeps(experiment) for run in profile_spec(name, self.profile).runs]
+            specs = [profile_spec(name, self.profile) for name in experiment_sweeps(experiment)]
+            runs = [run for spec in specs for run in spec.runs]
             if runs:
-                n_done = sum(is_done(run_folder(self.root, run)) for run in runs)
+                recorded = {(spec.name, run_id) for spec in specs for run_id in self.record.finished(spec)}
+                n_done = sum((run.sweep, run.run_id) in recorded or is_done(run_folder(self.root, run)) for run in runs)
                 self.bars[experiment] = self.display.add_task(experiment, total=len(runs), completed=n_done)
 
     def _advance(self, name: str, outcome: Outcome) -> None:
@@ -624,7 +763,7 @@ class Reproduction:
     def section(self, experiment: str):  # -> reports.sections.Section
         from sb3_dbrm.reports import thesis
         from sb3_dbrm.reports.chain import chain_figure, chain_tables_markdown, chain_verdict, run_chain
-        from sb3_dbrm.reports.sections import TITLES, Section
+        from sb3_dbrm.reports.sections import TITLES, Section, incomplete_section
 
         incomplete = self.incomplete(experiment)
         if incomplete is not None:
@@ -641,7 +780,11 @@ class Reproduction:
         if experiment == "pnorm":
             return thesis.pnorm_section(self.sweep("pnorm"), self.out)
         if experiment == "drift":
-            return thesis.drift_section(self.drift(), self.out, DRIFT_ENV)
+            drift = self.drift()
+            if drift is None:
+                detail = "The drift analysis needs the DBRM models, gone with their run folders: run without --report-only."
+                return incomplete_section(TITLES["drift"], 0, 1, detail, unit="drift analyses")
+            return thesis.drift_section(drift, self.out, DRIFT_ENV)
         if experiment == "factors":
             from sb3_dbrm.reports.factors import factors_section
 
@@ -664,32 +807,57 @@ class Reproduction:
         """Thesis Fig. 4.2 (MountainCar, DSBRM as a third arm), then DSBRM beside DQN and DBRM on every env swept."""
         from sb3_dbrm.reports import thesis
         from sb3_dbrm.reports.double_sampling import double_sampling_claims, double_sampling_markdown
+        from sb3_dbrm.reports.sections import TITLES, incomplete_section
 
         mountaincar, others = (self.sweep(name) for name in NEEDS["noise"])
-        section = thesis.noise_section(mountaincar, self.out)
         frame = pd.concat([mountaincar, others], ignore_index=True)
         bias = self.bias_terms(frame)
+        if bias is None:
+            keys = set(frame[KEY].itertuples(index=False, name=None))
+            detail = "Runs whose bias term is not in bias_terms.csv need their models: run without --report-only."
+            n_known = len(self.record.bias_of(keys))
+            return incomplete_section(TITLES["noise"], n_known, len(keys), detail, unit="bias terms")
+        section = thesis.noise_section(mountaincar, self.out)
         section.markdown += double_sampling_markdown(frame, bias, self.out)
         section.claims += double_sampling_claims(frame, thesis.MARGINS, thesis.BREAKDOWN)
         return section
 
-    def bias_terms(self, frame: pd.DataFrame) -> pd.DataFrame:
-        """The bias term and ε_dtmn of every run's final model on its env (``run_id``, ``bias_term``, ``epsilon_dtmn``)."""
+    def bias_terms(self, frame: pd.DataFrame) -> pd.DataFrame | None:
+        """
+        The bias term and ε_dtmn of every run's final model on its env, the recorded ones read from the record.
+
+        :param frame: the runs' rows
+        :return: ``sweep``, ``run_id``, ``bias_term``, ``epsilon_dtmn`` per run; ``None`` if some are not recorded
+            and their models are gone with this reproduction not training
+        """
         from sb3_dbrm.determinism import check
         from sb3_dbrm.reports.double_sampling import measure_bias
 
         start = time.perf_counter()
+        runs = frame.drop_duplicates(KEY)
+        recorded = self.record.bias_of(set(zip(runs["sweep"], runs["run_id"], strict=True)))
+        known = set(zip(recorded["sweep"], recorded["run_id"], strict=True))
+        todo = runs[[key not in known for key in zip(runs["sweep"], runs["run_id"], strict=True)]]
+        names = {self.specs[name].name: name for name in self.specs}
+        for sweep, group in todo.groupby("sweep"):
+            if not self.with_models(names[sweep], set(group["run_id"])):
+                return None
         rows = []
-        for run in frame.drop_duplicates(["sweep", "run_id"]).itertuples():
+        for run in todo.itertuples():
             model = ALGORITHMS[run.algo].load(self.root / run.sweep / run.run_id / "model.zip", device="cpu")
             bias = measure_bias(model, run.env, run.noise_level, seed=int(run.seed), n_states=BIAS_STATES)
-            rows.append({"run_id": run.run_id, **bias})
+            rows.append({"sweep": run.sweep, "run_id": run.run_id, **bias})
         self.seconds["bias"] = time.perf_counter() - start
         clones = inspect.signature(check).parameters["n_repeats"].default  # measure_bias keeps check's default
-        self.descriptions["bias"] = f"bias term of {len(rows)} final models, {BIAS_STATES} states x {clones} clones each"
-        return pd.DataFrame(rows, columns=["run_id", "bias_term", "epsilon_dtmn"])
+        self.descriptions["bias"] = (
+            f"bias term of {len(runs)} final models ({len(recorded)} from bias_terms.csv),"
+            f" {BIAS_STATES} states x {clones} clones each"
+        )
+        measured = pd.DataFrame(rows, columns=[*KEY, "bias_term", "epsilon_dtmn"])
+        self.bias = pd.concat([frame for frame in (recorded, measured) if not frame.empty], ignore_index=True)
+        return self.bias
 
-    def drift(self) -> pd.DataFrame:
+    def drift(self) -> pd.DataFrame | None:
         """Residuals (a)-(d) for each seed's trained on-policy and off-policy DBRM agents on :data:`DRIFT_ENV`."""
         from sb3_dbrm import DBRM
         from sb3_dbrm.reports.drift import residual_drift
@@ -698,8 +866,15 @@ class Reproduction:
         online, offline = (self.sweep(name) for name in NEEDS["drift"])
         runs = {}
         for name, frame in (("onpolicy", online), ("offline", offline)):
-            rows = frame[(frame["env"] == DRIFT_ENV) & (frame["algo"] == "dbrm")]
+            rows = frame[(frame["env"] == DRIFT_ENV) & (frame["algo"] == "dbrm")].drop_duplicates("run_id")
             runs[name] = dict(zip(rows["seed"], rows["run_id"], strict=True))
+        if self.record.drift is not None:
+            self.drift_frame = self.record.drift
+            self.descriptions["drift"] = f"{DRIFT_ENV}, from drift.csv"
+            return self.drift_frame
+        for name in runs:
+            if not self.with_models(name, set(runs[name].values())):
+                return None
         frames = []
         for seed in sorted(set(runs["onpolicy"]) & set(runs["offline"])):
             q_on = DBRM.load(self.model_path("onpolicy", runs["onpolicy"][seed]), device="cpu")
@@ -710,7 +885,8 @@ class Reproduction:
         self.descriptions["drift"] = (
             f"{DRIFT_ENV}, {len(frames)} seeds x {DRIFT_RESTARTS} restarts, trajectories cut at {DRIFT_HORIZON} steps"
         )
-        return pd.concat(frames, ignore_index=True)
+        self.drift_frame = pd.concat(frames, ignore_index=True)
+        return self.drift_frame
 
 
 def reproduce(
@@ -756,8 +932,7 @@ def reproduce(
         sections = [job.section(experiment) for experiment in experiments]
     job.display = None
     total = time.perf_counter() - start
-    if job.frames:
-        write_csv(pd.concat(job.frames.values(), ignore_index=True), out / "results.csv")
+    job.write_record()
     flags = f" --workers {workers} --engine {engine}" + ("" if train else " --report-only")
     others = [experiment for experiment in EXPERIMENTS if experiment not in experiments]
     lines = [
@@ -771,16 +946,22 @@ def reproduce(
         *settings_text(job.specs.values()).splitlines(),
         "",
         "Minutes: this invocation's wall clock, and the sum over the experiment's runs and datasets of each one's",
-        "own wall clock when it ran (runs finished by an earlier invocation are reused, not redone).",
+        "own wall clock when it ran (a fleet's members: each its share of the fleet's; runs finished by an earlier",
+        "invocation are reused, not redone, from their folders or from `results.csv` and `runs.csv`).",
         "",
         "| experiment | what ran | minutes, this invocation | minutes, sum over runs |",
         "|---|---|---:|---:|",
     ]
     lines += [
-        f"| {name} | {job.descriptions.get(name, '')} | {job.seconds.get(name, 0.0) / 60:.1f}"
-        f" | {job.run_seconds.get(name, job.seconds.get(name, 0.0)) / 60:.1f} |"
+        f"| {name} | {job.descriptions.get(name, '')} | {job.seconds.get(name, 0.0) / 60:.1f} | {job.run_minutes(name)} |"
         for name in job.seconds
     ]
+    if job.mismatches:
+        lines += [
+            "",
+            "**Runs trained again for their models that did not give their recorded evaluations** (reported with"
+            " their new ones): " + ", ".join(f"`{sweep}/{run_id}`" for sweep, run_id in job.mismatches) + ".",
+        ]
     lines.append("")
     write_report(sections, out / "REPORT.md", "\n".join(lines))
     return sections

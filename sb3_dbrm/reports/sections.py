@@ -77,7 +77,7 @@ def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
     return frame[frame["timestep"] == last]
 
 
-def incomplete_section(title: str, n_done: int, n_runs: int, detail: str = "") -> Section:
+def incomplete_section(title: str, n_done: int, n_runs: int, detail: str = "", unit: str = "runs") -> Section:
     """
     The section of an experiment whose runs are not all finished: how many are, instead of verdicts.
 
@@ -85,10 +85,11 @@ def incomplete_section(title: str, n_done: int, n_runs: int, detail: str = "") -
     :param n_done: its finished runs
     :param n_runs: its runs
     :param detail: what to add (e.g. the count of each sweep)
+    :param unit: what is counted (``runs``; ``bias terms`` where the runs are done and their measurements are not)
     :return: the section, with ``progress`` set
     """
-    progress = f"{n_done} of {n_runs} runs done"
-    text = f"**{progress}**: no verdicts, figure or tables until every run is done (rerun the command to go on)."
+    progress = f"{n_done} of {n_runs} {unit} done"
+    text = f"**{progress}**: no verdicts, figure or tables until all are done (rerun the command to go on)."
     return Section(title, markdown=text + (f"\n\n{detail}" if detail else "") + "\n", progress=progress)
 
 
