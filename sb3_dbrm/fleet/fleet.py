@@ -651,12 +651,13 @@ class Fleet:
         assert self.buffer is not None
         observations = self._observations
         actions = self._actions(observations)
-        second = None
+        second: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self._second_noise is not None:
             assert isinstance(self.env, BatchedFleetEnv)
             # DSBRM's s'' ~ P(s, a): from the state before the step and the commanded action, with its own noise
             # draw, before the env steps (as DoubleSampleWrapper draws it from a snapshot)
-            second = self.env.sample_next(actions, self._second_noise)
+            second_observations, second_rewards, second_terminated = self.env.sample_next(actions, self._second_noise)
+            second = (second_observations, second_rewards, second_terminated)
         next_observations, rewards, terminated, truncated = self.env.step(actions)
         self.num_timesteps += 1
         self._episode_returns += rewards
