@@ -227,3 +227,14 @@ def test_datasets_the_fleet_cannot_collect_are_collected_by_sb3(tmp_path: Path) 
     for dataset in spec.datasets:
         assert "engine" not in json.loads((dataset_folder(tmp_path, dataset) / "done.json").read_text())
         assert "engine" not in TransitionDataset.load(dataset_folder(tmp_path, dataset) / "dataset.npz").metadata
+
+
+def test_a_dsbrm_collector_goes_to_a_fleet_only_on_an_env_with_second_samples() -> None:
+    from dataclasses import replace
+
+    spec = parse_spec(offline_spec("off", {"policy": "learning", "hyperparams": TINY}))
+    dataset = spec.datasets[0]
+    assert fleet_collects(replace(dataset, algo="dsbrm", env_id="CartPole-v1"))
+    # CartPole-v0 has no batched fleet env, so no sample_next to draw DSBRM's second samples: SB3 collects it
+    assert not fleet_collects(replace(dataset, algo="dsbrm", env_id="CartPole-v0"))
+    assert fleet_collects(replace(dataset, algo="dbrm", env_id="CartPole-v0"))

@@ -25,6 +25,7 @@ from typing import Any
 
 import torch as th
 
+from sb3_dbrm import DSBRM
 from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER, with_held_folders
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, model_kwargs
 from sb3_dbrm.experiments.spec import DatasetConfig
@@ -37,6 +38,7 @@ from sb3_dbrm.experiments.storage import (
     wipe,
 )
 from sb3_dbrm.fleet import Fleet, collect_datasets
+from sb3_dbrm.fleet.envs import BATCHED_ENV_IDS
 from sb3_dbrm.fleet.fleet import ALGORITHMS as FLEET_ALGORITHMS
 from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, SUPPORTED_HYPERPARAMS
 
@@ -82,6 +84,8 @@ def fleet_collects(dataset: DatasetConfig) -> bool:
         return False
     if dataset.algo not in FLEET_ALGORITHMS or dataset.policy not in ("learning", "trained"):
         return False
+    if issubclass(FLEET_ALGORITHMS[dataset.algo], DSBRM) and dataset.env_id not in BATCHED_ENV_IDS:
+        return False  # its second samples come from a batched fleet env's sample_next
     policy, kwargs = model_kwargs(dataset.hyperparams)
     if policy != "MlpPolicy" or set(kwargs) - set(SUPPORTED_HYPERPARAMS):
         return False
