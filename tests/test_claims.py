@@ -169,3 +169,16 @@ def test_a_single_run_or_none_is_underpowered_and_still_reported():
     assert verdict.verdict == INCONCLUSIVE and "p = n/a" in verdict.evidence
     assert greater("A beats B", [], [100.0, 200.0], NAMES).verdict == UNDERPOWERED
     assert below("fails", [1.0], 2.0, "A").verdict == UNDERPOWERED
+
+
+def test_as_good_as_a_reference_that_does_not_learn_is_not_reproduced():
+    # MountainCar at 60k steps: both arms at -200 on every seed; "DBRM as good as DQN" would pass on the numbers alone
+    failing = not_worse("A as good as B", [-200.0] * 10, [-200.0] * 10, 20, NAMES, learns=-160.0)
+    assert failing.verdict == INCONCLUSIVE and "B does not learn (mean -200, not above -160)" in failing.evidence
+    assert "the reference learns (mean above -160)" in failing.rule
+    # a reference that learns: the condition changes nothing
+    rng = np.random.default_rng(8)
+    b, slightly_worse = rng.normal(-100, 2, 10), rng.normal(-106, 2, 10)
+    assert not_worse("A as good as B", slightly_worse, b, 20, NAMES, learns=-160.0).verdict == REPRODUCED
+    # worse than a failing reference by more than the margin stays not reproduced
+    assert not_worse("A as good as B", [-500.0] * 10, [-450.0] * 10, 20, NAMES, learns=-400.0).verdict == NOT_REPRODUCED

@@ -37,7 +37,7 @@ inconclusive.
 """
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -181,12 +181,17 @@ def not_worse(
     names: tuple[str, str],
     seed: int = 0,
     min_n: int = MIN_SEEDS,
+    learns: float | None = None,
 ) -> Verdict:
     """
     "a is as good as b", a non-inferiority claim: reproduced when the two-sided permutation test of
     H0: mean(a) - mean(b) = ``-margin`` gives ``p < 0.05`` with the difference above ``-margin`` and the 95%
     stratified-bootstrap CI of IQM(a) - IQM(b) lies above ``-margin``; not reproduced when both show the difference
     below ``-margin``; inconclusive otherwise; underpowered when a group has fewer than ``min_n`` runs.
+
+    With ``learns``, "as good as" a reference that does not learn says nothing: a verdict of reproduced needs the
+    reference's mean above ``learns`` (the env's breakdown return), else it is inconclusive, and the evidence says
+    why. "Not reproduced" stands either way (worse than a failing reference by more than the margin is worse).
 
     :param claim: the claim's text
     :param a: one value per run of the group claimed not worse
@@ -195,13 +200,21 @@ def not_worse(
     :param names: display names of the two groups
     :param seed: seed of the bootstrap and of the random permutations
     :param min_n: the fewest runs per group that may decide the claim
+    :param learns: the mean return above which the reference ``b`` learns; ``None``: no such condition
     """
     rule = (
         f"non-inferiority, margin {margin:g}: permutation test of H0 difference of means = -{margin:g} (two-sided, "
         f"p < {ALPHA:g}) and 95% stratified-bootstrap CI of the IQM difference, both above -{margin:g}; "
         f"n ≥ {min_n} per group"
     )
-    return _two_groups(claim, a, b, names, -float(margin), rule, seed, min_n)
+    if learns is not None:
+        rule += f"; and the reference learns (mean above {learns:g})"
+    verdict = _two_groups(claim, a, b, names, -float(margin), rule, seed, min_n)
+    reference = _values(b)
+    if learns is not None and verdict.verdict == REPRODUCED and not reference.mean() > learns:
+        why = f"; but {names[1]} does not learn (mean {_number(reference.mean())}, not above {learns:g})"
+        return replace(verdict, verdict=INCONCLUSIVE, evidence=verdict.evidence + why)
+    return verdict
 
 
 def below(claim: str, values: Sequence[float], threshold: float, name: str, seed: int = 0, min_n: int = MIN_SEEDS) -> Verdict:

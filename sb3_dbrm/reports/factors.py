@@ -21,7 +21,7 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import MIN_SEEDS, Verdict, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure
-from sb3_dbrm.reports.sections import MARGINS, TITLES, Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import BREAKDOWN, MARGINS, TITLES, Section, diagnostics_table, final_rows
 
 FACTOR_ROWS = (
     ("mc_return", "MC return"),
@@ -130,6 +130,7 @@ def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_
                         margins[env],
                         (f"DBRM, {factor}", f"{q_name}, {factor if arms else THESIS_SETTINGS}"),
                         min_n=min_n,
+                        learns=BREAKDOWN.get(env),
                     )
                 )
             if len(dbrm):

@@ -32,6 +32,8 @@ TITLES = {
 DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
 # "As good as": within 10% of the env's range of returns (CartPole 0..500, Acrobot -500..0, MountainCar -200..0)
 MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
+# "Breaks down" / "fails" / "does not learn": a mean final return below 80% of the way from the best to the worst
+BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
 
 
 @dataclass

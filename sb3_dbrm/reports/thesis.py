@@ -8,12 +8,10 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
-from sb3_dbrm.reports.sections import MARGINS, TITLES, Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import BREAKDOWN, MARGINS, TITLES, Section, diagnostics_table, final_rows
 from sb3_dbrm.reports.stats import mean_ci
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
-# "Breaks down" / "fails": a mean final return below 80% of the way from the best to the worst return
-BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
 
 
@@ -61,6 +59,7 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
                     _finals(frame, env=env, algo="dqn"),
                     MARGINS[env],
                     ("DBRM", "DQN"),
+                    learns=BREAKDOWN[env],
                 )
             )
     parts = [
@@ -152,6 +151,7 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
                 _finals(onpolicy, env=env, algo="dqn"),
                 MARGINS[env],
                 ("off-policy DQN", "on-policy DQN"),
+                learns=BREAKDOWN.get(env),
             )
             for env in _envs(frame)
             if env in onpolicy["env"].values
