@@ -117,3 +117,17 @@ def test_dsbrm_is_a_sweep_algorithm_online_only():
     }
     with pytest.raises(SpecError, match="dsbrm needs a second next state"):
         parse_spec(offline)
+
+
+def test_bias_terms_are_matched_to_runs_by_sweep_and_id():
+    # the same run ids in two sweeps, with different bias terms: each final row takes its own sweep's
+    frame = _finals(_cartpole(dsbrm_at_04=255.0), seeds=2)
+    frames = pd.concat([frame.assign(sweep="a"), frame.assign(sweep="b", env="Acrobot-v1")], ignore_index=True)
+    bias = pd.concat(
+        [frame[["run_id"]].assign(sweep="a", bias_term=0.5), frame[["run_id"]].assign(sweep="b", bias_term=2.0)]
+    ).assign(epsilon_dtmn=0.1)
+    table = double_sampling_table(frames, bias)
+    rows = [line.split(" | ") for line in table.splitlines()[2:]]
+    assert {row[5] for row in rows if row[0] == "| CartPole-v1"} == {"0.5 [0.5, 0.5]"}
+    assert {row[5] for row in rows if row[0] == "| Acrobot-v1"} == {"2 [2, 2]"}
+    assert all(row[3] == "2" for row in rows)  # 2 seeds per cell, not 4

@@ -51,9 +51,21 @@ def measure_bias(model: Any, env_id: str, noise_level: float, seed: int, n_state
     return {"bias_term": float(report.bias_term), "epsilon_dtmn": float(report.epsilon_dtmn)}
 
 
+def _key(frame: pd.DataFrame) -> list[str]:
+    # a run is (sweep, run_id): ids repeat across sweeps (frames without a sweep column key on the id alone)
+    return ["sweep", "run_id"] if "sweep" in frame.columns else ["run_id"]
+
+
 def _finals(frame: pd.DataFrame) -> pd.DataFrame:
-    last = frame.groupby("run_id")["timestep"].transform("max")
+    last = frame.groupby(_key(frame))["timestep"].transform("max")
     return frame[frame["timestep"] == last]
+
+
+def _with_bias(frame: pd.DataFrame, bias: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
+    # each run's final rows with its measured bias terms, matched on (sweep, run_id) where both have a sweep
+    finals = _finals(frame)
+    key = [column for column in _key(finals) if column in bias.columns]
+    return finals.merge(bias[[*key, *columns]], on=key, how="left")
 
 
 def _drops(finals: pd.DataFrame, env: str, algo: str, low: float, high: float) -> np.ndarray:
@@ -120,7 +132,7 @@ def double_sampling_table(frame: pd.DataFrame, bias: pd.DataFrame) -> str:
     :param bias: one row per run: ``run_id``, ``bias_term``, ``epsilon_dtmn``
     :return: the table
     """
-    finals = _finals(frame).merge(bias[["run_id", "bias_term", "epsilon_dtmn"]], on="run_id", how="left")
+    finals = _with_bias(frame, bias, ["bias_term", "epsilon_dtmn"])
     lines = [
         "| env | algo | noise_level | seeds | final MC return | bias term E[Var(r + γ max f(s'))] | ε_dtmn |",
         "|---|---|---:|---:|---|---|---:|",
@@ -143,7 +155,7 @@ def double_sampling_figure(frame: pd.DataFrame, bias: pd.DataFrame, path: str | 
     :param bias: one row per run: ``run_id``, ``bias_term``
     :param path: the PNG to write
     """
-    finals = _finals(frame).merge(bias[["run_id", "bias_term"]], on="run_id", how="left")
+    finals = _with_bias(frame, bias, ["bias_term"])
     envs = sorted(finals["env"].unique())
     colors = plt.get_cmap("tab10")
     rows = (("mc_return", "final MC return"), ("bias_term", "bias term"))
