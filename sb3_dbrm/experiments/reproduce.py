@@ -10,13 +10,16 @@ done" instead of verdicts.
 """
 
 import argparse
+import concurrent.futures
 import functools
 import inspect
 import json
+import multiprocessing
 import os
 import sys
 import time
 from collections.abc import Iterable
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -25,6 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pandas as pd
+import torch as th
 import yaml
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
@@ -80,6 +84,7 @@ def experiment_sweeps(experiment: str) -> list[str]:
 CHAIN_UPDATES = 60  # full-batch updates of the chain MDP's tables (thesis Fig. 4.4)
 DRIFT_ENV, DRIFT_RESTARTS, DRIFT_HORIZON = "Acrobot-v1", 20, 200  # thesis Fig. B.2: trajectories cut at 200 steps
 BIAS_STATES = 100  # states per final model at which the determinism check measures the bias term
+BIAS_SAVE_EVERY = 20  # bias terms measured between two writes of bias_terms.csv
 
 QUICK_SEEDS = [0, 1, 2]
 # Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped: 10 seeds,
@@ -515,6 +520,16 @@ def settings_text(specs: Iterable[SweepSpec]) -> str:
     )
 
 
+def _measure_bias(task: tuple[str, str, str, float, int]) -> dict[str, float]:
+    """The bias term and ε_dtmn of one saved model (``(model path, algo, env, noise level, seed)``), in a worker."""
+    from sb3_dbrm.reports.double_sampling import measure_bias
+
+    path, algo, env, noise_level, seed = task
+    th.set_num_threads(1)
+    model = ALGORITHMS[algo].load(path, device="cpu")
+    return measure_bias(model, env, noise_level, seed=seed, n_states=BIAS_STATES)
+
+
 def _seconds(folder: Path) -> float:
     """The wall-clock seconds a finished run or dataset recorded (its share of its fleet's)."""
     return float(read_json(folder / DONE_FILE).get("seconds", 0.0))
@@ -586,6 +601,8 @@ class Reproduction:
                 n_reused = self._train(name, replace(spec, runs=todo)).n_skipped
             self.seconds[name] = time.perf_counter() - start
             self._collect(name)
+            if self.train:  # the sweep's new runs go to the record at once, not only with the report
+                self.write_record()
             n_done = self.done[name][0]
             from_record = f" ({len(self.recorded[name])} from results.csv)" if self.recorded[name] else ""
             if self.train:
@@ -831,7 +848,6 @@ class Reproduction:
             and their models are gone with this reproduction not training
         """
         from sb3_dbrm.determinism import check
-        from sb3_dbrm.reports.double_sampling import measure_bias
 
         start = time.perf_counter()
         runs = frame.drop_duplicates(KEY)
@@ -842,11 +858,20 @@ class Reproduction:
         for sweep, group in todo.groupby("sweep"):
             if not self.with_models(names[sweep], set(group["run_id"])):
                 return None
-        rows = []
-        for run in todo.itertuples():
-            model = ALGORITHMS[run.algo].load(self.root / run.sweep / run.run_id / "model.zip", device="cpu")
-            bias = measure_bias(model, run.env, run.noise_level, seed=int(run.seed), n_states=BIAS_STATES)
-            rows.append({"sweep": run.sweep, "run_id": run.run_id, **bias})
+        tasks = [
+            (str(self.root / run.sweep / run.run_id / "model.zip"), run.algo, run.env, float(run.noise_level), int(run.seed))
+            for run in todo.itertuples()
+        ]
+        keys = list(zip(todo["sweep"], todo["run_id"], strict=True))
+        rows: list[dict[str, Any]] = []
+        workers = max(1, min(self.workers, len(tasks), os.cpu_count() or 1))
+        context = multiprocessing.get_context("spawn")  # a clean interpreter per worker (no forked torch threads)
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) if tasks else nullcontext() as pool:
+            for (sweep, run_id), bias in zip(keys, pool.map(_measure_bias, tasks) if tasks else [], strict=True):
+                rows.append({"sweep": sweep, "run_id": run_id, **bias})
+                if len(rows) % BIAS_SAVE_EVERY == 0:  # what is measured outlasts this invocation
+                    self.bias = pd.concat([recorded, pd.DataFrame(rows)], ignore_index=True)
+                    self.write_record()
         self.seconds["bias"] = time.perf_counter() - start
         clones = inspect.signature(check).parameters["n_repeats"].default  # measure_bias keeps check's default
         self.descriptions["bias"] = (
