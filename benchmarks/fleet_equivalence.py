@@ -9,6 +9,8 @@ resumable (rerun the command). Writes ``equivalence.csv`` (final return of every
 per algorithm and env, the mean final return of each engine, the difference (fleet - sb3) with its 95%
 bootstrap CI (10 000 resamples, each group resampled on its own), a two-sided permutation test of the
 difference of means (exact over all 184 756 splits of the 20 runs), and the wall-clock time of each engine.
+The runs already in ``equivalence.csv`` (committed; the run folders are not) are not trained again: a fresh
+clone trains only the cells that are missing.
 
 The two engines do not draw the same random numbers (the fleet gives each member its own minibatch and
 ε-greedy streams; SB3 uses the global numpy generator), so runs with the same seed differ after the first
@@ -19,7 +21,7 @@ import argparse
 import itertools
 import json
 import math
-import time
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
@@ -62,7 +64,8 @@ def task_seconds(sweep_folder: Path) -> tuple[float, int]:
         task = marker.get("fleet", done.parent.name)
         if task not in seen:
             seen.add(task)
-            total += marker["seconds"]
+            # a fleet's runs each record their share of its wall clock, and the whole under fleet_seconds
+            total += marker.get("fleet_seconds", marker["seconds"])
     return total, runs
 
 
@@ -81,19 +84,27 @@ def main(argv: list[str] | None = None) -> None:
     raw["n_timesteps"] = {env: steps for env, steps in raw["n_timesteps"].items() if env in args.envs}
     spec = parse_spec(raw)
     out = Path(args.out)
-    seconds = {}
+    columns = ["engine", "algo", "env", "seed", "timestep", "mc_return", "q0", "mc0"]
+    recorded = pd.read_csv(out / "equivalence.csv") if (out / "equivalence.csv").exists() else pd.DataFrame(columns=columns)
+    known = {
+        engine: set(zip(group["algo"], group["env"], group["seed"], strict=True))
+        for engine, group in recorded.groupby("engine")
+    }
     for engine in () if args.analyze_only else ("fleet", "sb3"):
-        start = time.perf_counter()
-        report = run_sweep(spec, out / "runs" / engine, workers=args.workers, engine=engine)
-        seconds[engine] = time.perf_counter() - start
+        todo = [run for run in spec.runs if (run.algo, run.env_id, run.seed) not in known.get(engine, set())]
+        report = run_sweep(replace(spec, runs=todo), out / "runs" / engine, workers=args.workers, engine=engine)
         if report.failed:
             raise SystemExit(f"{len(report.failed)} {engine} runs failed: {report.failed[0].error}")
     frames = []
     wanted = [run.run_id for run in spec.runs]
     for engine in ("fleet", "sb3"):
         frame = collect_results(out / "runs" / engine / "equivalence", wanted)  # the finished runs
-        final = frame.loc[frame.groupby("run_id")["timestep"].idxmax()]
-        frames.append(final.assign(engine=engine)[["engine", "algo", "env", "seed", "timestep", "mc_return", "q0", "mc0"]])
+        final = frame.loc[frame.groupby("run_id")["timestep"].idxmax()] if len(frame) else pd.DataFrame(columns=columns)
+        trained = final.assign(engine=engine)[columns]
+        keys = set(zip(trained["algo"], trained["env"], trained["seed"], strict=True))
+        old = recorded[recorded["engine"] == engine]
+        old = old[[key not in keys for key in zip(old["algo"], old["env"], old["seed"], strict=True)]]
+        frames += [frame for frame in (old, trained) if len(frame)]
     table = pd.concat(frames, ignore_index=True).sort_values(["algo", "env", "engine", "seed"])
     table.to_csv(out / "equivalence.csv", index=False)
 
@@ -122,7 +133,8 @@ def main(argv: list[str] | None = None) -> None:
     compute = {engine: task_seconds(out / "runs" / engine / "equivalence") for engine in ("fleet", "sb3")}
     lines += [
         "",
-        f"Compute (the sum of the tasks' own wall clocks, one core each, on a machine shared with other jobs): fleet "
+        f"Compute of the runs in this invocation's run folders (the sum of the tasks' own wall clocks, one core each; "
+        f"runs read from equivalence.csv not counted): fleet "
         f"{compute['fleet'][0] / 60:.1f} min for {compute['fleet'][1]} runs, sb3 {compute['sb3'][0] / 60:.1f} min for "
         f"{compute['sb3'][1]} runs: {compute['fleet'][0] / max(compute['fleet'][1], 1):.0f} s against "
         f"{compute['sb3'][0] / max(compute['sb3'][1], 1):.0f} s a run.",
