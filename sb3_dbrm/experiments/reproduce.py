@@ -647,19 +647,15 @@ class Reproduction:
         frames = [frame for frame in frames if not frame.empty]
         self.frames[name] = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
         self.done[name] = (len(in_folders) + len(self.recorded[name]), len(spec.runs))
-        for run in spec.runs:
-            key = (spec.name, run.run_id)
-            if run.run_id in in_folders:
-                self.run_seconds_by_run[key] = _seconds(run_folder(self.root, run))
-                if run.dataset is not None and is_done(dataset_folder(self.root, run.dataset)):
-                    # a dataset's time goes to the first run reading it (it is collected once)
-                    dataset_key = (spec.name, f"dataset:{run.dataset.dataset_id}")
-                    self.run_seconds_by_run[dataset_key] = _seconds(dataset_folder(self.root, run.dataset))
+        # each run's and dataset's wall clock: from its folder when done there, else from the record (runs.csv)
+        datasets = {run.dataset.dataset_id: run.dataset for run in spec.runs if run.dataset is not None}
+        tasks = [((spec.name, run.run_id), run_folder(self.root, run)) for run in spec.runs]
+        tasks += [((spec.name, f"dataset:{key}"), dataset_folder(self.root, dataset)) for key, dataset in datasets.items()]
+        for key, folder in tasks:
+            if is_done(folder):
+                self.run_seconds_by_run[key] = _seconds(folder)
             elif key in self.record.seconds:
                 self.run_seconds_by_run[key] = self.record.seconds[key]
-            dataset_key = (spec.name, f"dataset:{run.dataset.dataset_id}") if run.dataset is not None else None
-            if dataset_key in self.record.seconds and dataset_key not in self.run_seconds_by_run:
-                self.run_seconds_by_run[dataset_key] = self.record.seconds[dataset_key]
         self.run_seconds[name] = sum(value for (sweep, _), value in self.run_seconds_by_run.items() if sweep == spec.name)
 
     def run_minutes(self, name: str) -> str:

@@ -61,10 +61,6 @@ class FleetDoubleBatch(NamedTuple):
     second_dones: th.Tensor
     second_rewards: th.Tensor
 
-    def first_sample(self) -> FleetBatch:
-        """(s, a, r', s', done')."""
-        return FleetBatch(self.observations, self.actions, self.next_observations, self.dones, self.rewards)
-
     def second_sample(self) -> FleetBatch:
         """The same (s, a) with the second sample's (r'', s'', done'') in place of the first's."""
         return FleetBatch(

@@ -435,7 +435,7 @@ class Fleet:
         inputs[:, :b].copy_(batch.observations)
         if both:
             inputs[:, b : 2 * b].copy_(batch.next_observations)
-        if isinstance(batch, FleetDoubleBatch):
+        if double:
             inputs[:, 2 * b :].copy_(batch.second_next_observations)
         q_all = self._backprop.forward()
         q_values = q_all[:, :b]
@@ -452,7 +452,7 @@ class Fleet:
         current_q = q_values.gather(2, batch.actions)
         bootstrap = (1 - batch.dones) * self.gamma
         delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
-        if isinstance(batch, FleetDoubleBatch):
+        if double:
             second_max, second_argmax = q_all[:, 2 * b :].max(dim=2, keepdim=True)
             second_bootstrap = (1 - batch.second_dones) * self.gamma
             second_delta = (current_q - batch.second_rewards - second_bootstrap * second_max).view(k, b)
@@ -656,8 +656,7 @@ class Fleet:
             assert isinstance(self.env, BatchedFleetEnv)
             # DSBRM's s'' ~ P(s, a): from the state before the step and the commanded action, with its own noise
             # draw, before the env steps (as DoubleSampleWrapper draws it from a snapshot)
-            second_observations, second_rewards, second_terminated = self.env.sample_next(actions, self._second_noise)
-            second = (second_observations, second_rewards, second_terminated)
+            second = self.env.sample_next(actions, self._second_noise)
         next_observations, rewards, terminated, truncated = self.env.step(actions)
         self.num_timesteps += 1
         self._episode_returns += rewards
