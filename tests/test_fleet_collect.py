@@ -14,9 +14,9 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_dbrm.experiments import parse_spec, run_sweep
-from sb3_dbrm.experiments.fleet_datasets import fleet_collects, group_datasets
+from sb3_dbrm.experiments.fleet_datasets import fleet_collects, fleet_source, group_datasets, learned_source
 from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER
-from sb3_dbrm.experiments.runs import dataset_folder, execute_dataset
+from sb3_dbrm.experiments.runs import dataset_folder, execute_dataset, run_folder
 from sb3_dbrm.fleet import Fleet, collect_datasets
 from sb3_dbrm.fleet.collect import _Records
 from sb3_dbrm.offline import TransitionDataset, collect_dataset
@@ -238,3 +238,46 @@ def test_a_dsbrm_collector_goes_to_a_fleet_only_on_an_env_with_second_samples() 
     # CartPole-v0 has no batched fleet env, so no sample_next to draw DSBRM's second samples: SB3 collects it
     assert not fleet_collects(replace(dataset, algo="dsbrm", env_id="CartPole-v0"))
     assert fleet_collects(replace(dataset, algo="dbrm", env_id="CartPole-v0"))
+
+
+def test_a_trained_collector_starts_from_the_collector_of_the_same_learning(tmp_path: Path) -> None:
+    from stable_baselines3 import DQN
+
+    trained = parse_spec(offline_spec("act", {"policy": "trained", "train_timesteps": 200, "random_action_prob": 0.6}))
+    learning = parse_spec(offline_spec("learn", {"policy": "learning", "n_steps": 200}))
+    assert [learned_source(dataset) for dataset in trained.datasets] == learning.datasets
+    # straight: the fleet learns its collectors, then they act
+    straight = tmp_path / "straight"
+    run_sweep(trained, straight, progress=False, engine="fleet")
+    # shared: the learning datasets first; the trained fleet then starts from their collectors
+    shared = tmp_path / "shared"
+    run_sweep(learning, shared, progress=False, engine="fleet")
+    assert all(fleet_source(dataset, shared) is not None for dataset in trained.datasets)
+    assert fleet_source(trained.datasets[0], straight) is None
+    run_sweep(trained, shared, progress=False, engine="fleet")
+    for config, source in zip(trained.datasets, learning.datasets, strict=True):
+        folders = [dataset_folder(root, config) for root in (straight, shared)]
+        first, second = (TransitionDataset.load(folder / "dataset.npz") for folder in folders)
+        for key in ARRAYS:
+            np.testing.assert_array_equal(getattr(first, key), getattr(second, key), err_msg=key)
+        markers = [json.loads((folder / "done.json").read_text()) for folder in folders]
+        assert "collector_from" not in markers[0] and markers[1]["collector_from"] == source.dataset_id
+        models = [DQN.load(folder / "model.zip") for folder in folders]
+        assert models[0].num_timesteps == models[1].num_timesteps == 200
+        for a, b in zip(models[0].q_net.parameters(), models[1].q_net.parameters(), strict=True):
+            assert th.equal(a, b)
+        assert (folders[1] / "tb").is_dir()
+    # the runs on them agree too
+    for run in trained.runs:
+        evaluations = [np.load(run_folder(root, run) / "evaluations.npz")["results"] for root in (straight, shared)]
+        np.testing.assert_array_equal(*evaluations)
+
+
+def test_the_thesis_exploration_buffers_start_from_the_off_policy_collectors() -> None:
+    from sb3_dbrm.experiments.reproduce import profile_spec
+
+    for profile in ("thesis", "quick"):
+        offline = {dataset.dataset_id for dataset in profile_spec("offline", profile).datasets}
+        sources = [learned_source(dataset) for dataset in profile_spec("pnorm", profile).datasets]
+        assert sources and all(source is not None and source.dataset_id in offline for source in sources)
+        assert all(fleet_collects(source) for source in sources if source is not None)

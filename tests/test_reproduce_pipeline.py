@@ -163,12 +163,19 @@ def test_the_thesis_plan_counts_the_thesis_compute():
         "factors_exploration",
         "factors_deepq_head",
     ]
-    # the README's count: 226.2M agent-steps with the datasets' collection (216.6M before the factor study's
-    # hypotheses and β = 0.25, 0.75: 160 runs of 60k steps), 337.5M offline gradient steps
-    assert sum(p.agent_steps for p in plans) == 226_200_000 and sum(p.n_runs for p in plans) == 880
+    # 226.2M agent-steps with the datasets' collection (216.6M before the factor study's hypotheses and β = 0.25,
+    # 0.75: 160 runs of 60k steps), less the 30 x 1.875M learning steps of the exploration buffers' collectors: on
+    # the fleet engine they start from the off-policy datasets' collectors, which learned the same
+    assert sum(p.agent_steps for p in plans) == 226_200_000 - 30 * 1_875_000 and sum(p.n_runs for p in plans) == 880
     offline = {p.sweep: p for p in plans}
     assert offline["offline"].n_datasets == offline["pnorm_offline"].n_datasets == 30
-    assert offline["pnorm_offline"].gradient_steps == 90 * 2_500_000 + 30 * (1_875_000 - 1_000)
+    assert len(offline["offline"].fleet_datasets) == 30
+    assert offline["pnorm_offline"].gradient_steps == 90 * 2_500_000
+    assert offline["pnorm_offline"].agent_steps == 30 * 2_500_000
+    # alone, the p-norm study learns its collectors
+    (alone,) = plan(["pnorm"], "thesis", "nowhere", workers=2, engine="fleet")
+    assert alone.gradient_steps == 90 * 2_500_000 + 30 * (1_875_000 - 1_000)
+    assert alone.agent_steps == 30 * (2_500_000 + 1_875_000) and alone.seconds > offline["pnorm_offline"].seconds
     # the same work takes longer one SB3 model per run
     sb3 = plan(list(EXPERIMENTS), "thesis", "nowhere", workers=2, engine="sb3")
     assert sum(p.seconds for p in sb3) > 1.5 * sum(p.seconds for p in plans) > 0

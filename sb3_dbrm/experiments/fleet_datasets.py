@@ -10,6 +10,15 @@ that train on it, and the SB3 engine, read it alike. The fleet holds the locks o
 it collects and checkpoints (the records included) under ``<root>/<sweep>/.fleets/<group>``: a killed sweep
 started again resumes the collection, and gives the datasets of an uninterrupted one; the checkpoint is deleted
 once every dataset is marked done. Datasets whose collector the fleet cannot run are collected by SB3.
+
+A ``trained`` dataset's collector first learns ``train_timesteps`` steps, as the collector of a ``learning`` dataset
+of that many steps does (same algorithm, hyperparameters, env, noise level and seed: :func:`learned_source`).
+When every dataset of a fleet has such a source already collected by a fleet (the thesis's p-norm exploration
+buffers and its off-policy datasets), the fleet starts from the sources' collectors (``model.zip``) instead of
+learning again: the same policies, so the same datasets as an uninterrupted collection
+(``tests/test_fleet_collect.py`` compares them array by array), for none of the learning's compute. The
+dataset's ``done.json`` names the source (``"collector_from"``) and its folder gets the source's collector and
+TensorBoard logs.
 """
 
 import hashlib
@@ -19,7 +28,7 @@ import shutil
 import socket
 import time
 import traceback
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +44,7 @@ from sb3_dbrm.experiments.storage import (
     atomic_save_model,
     atomic_write_bytes,
     atomic_write_json,
+    is_done,
     wipe,
 )
 from sb3_dbrm.fleet import Fleet, collect_datasets
@@ -92,6 +102,41 @@ def fleet_collects(dataset: DatasetConfig) -> bool:
     return not callable(kwargs.get("learning_rate"))
 
 
+def learned_source(dataset: DatasetConfig) -> DatasetConfig | None:
+    """
+    The ``learning`` dataset whose collector ends where a ``trained`` dataset's collector starts to act.
+
+    :param dataset: a dataset
+    :return: for a ``trained`` dataset, the ``learning`` dataset of ``train_timesteps`` transitions with everything
+        else the same (its collector learned exactly what this one's learns first); ``None`` for a ``learning`` one
+    """
+    if dataset.policy != "trained":
+        return None
+    return replace(dataset, policy="learning", n_steps=dataset.train_timesteps, train_timesteps=0, random_action_prob=0.0)
+
+
+def fleet_source(dataset: DatasetConfig, root: str | os.PathLike) -> Path | None:
+    """
+    The folder of a ``trained`` dataset's :func:`learned_source` when a fleet has collected it, else ``None``.
+
+    :param dataset: a dataset
+    :param root: the output root
+    :return: the source's folder, done and collected by the fleet engine (the engine whose learning this fleet's
+        would repeat)
+    """
+    source = learned_source(dataset)
+    if source is None or not fleet_collects(source):
+        return None
+    folder = dataset_folder(root, source)
+    if not is_done(folder):
+        return None
+    try:
+        marker = json.loads((folder / DONE_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return folder if marker.get("engine") == "fleet" and (folder / "model.zip").exists() else None
+
+
 def group_datasets(datasets: list[DatasetConfig], sweep: str) -> list[DatasetGroup]:
     """
     Split datasets into fleets: those that differ only in their seed, in first-appearance order.
@@ -139,8 +184,12 @@ def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]
         for folder, dataset in zip(folders, group.datasets, strict=True):
             wipe(folder)  # what a killed attempt left
             atomic_write_json(folder / CONFIG_FILE, dataset.to_dict())
+    found = [fleet_source(dataset, root) for dataset in group.datasets]
+    sources = [source for source in found if source is not None]
+    if len(sources) < len(found):
+        sources = []  # the fleet learns: its members learn together or not at all
     try:
-        summaries = _collect_fleet(group, folders, checkpoint_dir)
+        summaries = _collect_fleet(group, folders, checkpoint_dir, sources or None)
     except Exception as error:
         for folder in folders:
             atomic_write_bytes(folder / "error.txt", traceback.format_exc().encode())
@@ -150,10 +199,12 @@ def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]
     fleet_seconds = time.perf_counter() - start
     seconds = fleet_seconds / len(group.datasets)  # each dataset's share, as for the runs of a fleet
     outcomes = []
-    for folder, dataset, summary in zip(folders, group.datasets, summaries, strict=True):
+    for k, (folder, dataset, summary) in enumerate(zip(folders, group.datasets, summaries, strict=True)):
         marker = {"summary": summary, "seconds": seconds, "host": socket.gethostname(), "pid": os.getpid()}
         marker.update(finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"), engine="fleet", fleet=group.group_id)
         marker["fleet_seconds"] = fleet_seconds
+        if sources:
+            marker["collector_from"] = sources[k].name
         atomic_write_json(folder / DONE_FILE, marker)
         outcomes.append(Outcome("dataset", dataset.dataset_id, "done", seconds, summary))
     # every dataset is marked done: the records and the fleet's checkpoint have no more use
@@ -161,7 +212,21 @@ def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]
     return outcomes
 
 
-def _collect_fleet(group: DatasetGroup, folders: list[Path], checkpoint_dir: Path) -> list[dict[str, Any]]:
+def _start_from_sources(fleet: Fleet, sources: list[Path], train_timesteps: int) -> None:
+    """Each member's weights and counters from its source's collector: the fleet as after ``learn(train_timesteps)``."""
+    models = [fleet.algo_class.load(folder / "model.zip", device=fleet.device) for folder in sources]
+    for member, model in enumerate(models):
+        if model.num_timesteps != train_timesteps or model._n_updates != models[0]._n_updates:
+            raise ValueError(f"{sources[member]}: its collector learned {model.num_timesteps} steps, not {train_timesteps}")
+        fleet.q_net.load_member(member, model.q_net)
+        if fleet.q_target is not None:
+            fleet.q_target.load_member(member, model.q_net_target)
+    fleet.num_timesteps, fleet.n_updates = train_timesteps, int(models[0]._n_updates)
+
+
+def _collect_fleet(
+    group: DatasetGroup, folders: list[Path], checkpoint_dir: Path, sources: list[Path] | None = None
+) -> list[dict[str, Any]]:
     first = group.datasets[0]
     _, kwargs = model_kwargs(first.hyperparams)
     fleet = Fleet(
@@ -183,6 +248,9 @@ def _collect_fleet(group: DatasetGroup, folders: list[Path], checkpoint_dir: Pat
     )
     if first.policy == "learning":
         datasets = collect_datasets(fleet, first.n_steps, learn=True, tensorboard_log=tensorboard_log, **collect)
+    elif sources is not None:
+        _start_from_sources(fleet, sources, first.train_timesteps)
+        datasets = collect_datasets(fleet, first.n_steps, random_action_prob=first.random_action_prob, **collect)
     else:
         interval = max(1, first.train_timesteps // CHECKPOINTS_PER_PHASE)
         fleet.learn(
@@ -192,7 +260,12 @@ def _collect_fleet(group: DatasetGroup, folders: list[Path], checkpoint_dir: Pat
     summaries = []
     for member, (folder, dataset) in enumerate(zip(folders, datasets, strict=True)):
         dataset.save(folder / "dataset.npz")
-        atomic_save_model(fleet.member(member), folder / "model.zip")
+        if sources is None:
+            atomic_save_model(fleet.member(member), folder / "model.zip")
+        else:  # the collector is the source's, its learning curves too
+            atomic_write_bytes(folder / "model.zip", (sources[member] / "model.zip").read_bytes())
+            if (sources[member] / "tb").is_dir():
+                shutil.copytree(sources[member] / "tb", folder / "tb", dirs_exist_ok=True)
         summaries.append({"n_steps": len(dataset), "n_episodes": dataset.metadata["n_episodes"]})
     fleet.close()
     return summaries

@@ -35,7 +35,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
-from sb3_dbrm.experiments.fleet_datasets import fleet_collects, group_datasets
+from sb3_dbrm.experiments.fleet_datasets import fleet_collects, fleet_source, group_datasets, learned_source
 from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
 from sb3_dbrm.experiments.record import KEY, Record, same_evaluations, write_record
 from sb3_dbrm.experiments.results import collect_results
@@ -322,6 +322,7 @@ class SweepPlan:
     :param gradient_steps: gradient steps left, online and offline, datasets' collectors included
     :param n_datasets: datasets to collect
     :param seconds: the expected wall time at the measured rates
+    :param fleet_datasets: ids of the datasets it collects on the fleet engine
     """
 
     experiment: str
@@ -332,6 +333,7 @@ class SweepPlan:
     gradient_steps: int
     n_datasets: int
     seconds: float
+    fleet_datasets: tuple[str, ...] = ()
 
 
 def _makespan(seconds: list[float], parallel: int) -> float:
@@ -346,6 +348,7 @@ def plan_sweep(
     workers: int,
     engine: str,
     recorded: Iterable[str] = (),
+    collected_before: Iterable[str] = (),
 ) -> SweepPlan:
     """
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
@@ -354,7 +357,9 @@ def plan_sweep(
     models; each phase's tasks share ``min(workers, CPUs)`` cores, one each. Evaluations and diagnostics are not
     counted, nor the load of other jobs. On the fleet engine the datasets that differ only in seed are collected
     as one fleet (its learning at the fleet's online rate, its acting at :data:`FLEET_ACTING_RATE`); on the SB3
-    engine each dataset is one model, and collecting without learning is counted at the learning rate.
+    engine each dataset is one model, and collecting without learning is counted at the learning rate. A fleet of
+    ``trained`` datasets whose collectors' learning is already recorded by fleet-collected ``learning`` datasets
+    (done, or collected before it: :func:`~sb3_dbrm.experiments.fleet_datasets.learned_source`) only acts.
 
     :param experiment: the experiment it is planned for
     :param spec: the sweep
@@ -362,25 +367,36 @@ def plan_sweep(
     :param workers: parallel tasks
     :param engine: ``fleet`` or ``sb3``
     :param recorded: the run ids finished in the output folder's record (``results.csv``), not counted either
+    :param collected_before: ids of the datasets that earlier sweeps collect on the fleet engine
     :return: the plan
     """
-    recorded = set(recorded)
+    recorded, before = set(recorded), set(collected_before)
     pending = [run for run in spec.runs if run.run_id not in recorded and not is_done(run_folder(root, run))]
     needed = {run.dataset.dataset_id: run.dataset for run in pending if run.dataset is not None}
     datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
     agent_steps = gradient_steps = 0
     collecting = []
     by_fleet = [dataset for dataset in datasets if engine == "fleet" and fleet_collects(dataset)]
+    groups = group_datasets(by_fleet, spec.name)
+
+    def has_source(dataset: DatasetConfig) -> bool:
+        source = learned_source(dataset)
+        return source is not None and (source.dataset_id in before or fleet_source(dataset, root) is not None)
+
+    # the datasets whose fleet starts from the collectors of the same learning: no learning of their own
+    reused = {d.dataset_id for group in groups if all(map(has_source, group.datasets)) for d in group.datasets}
     for dataset in datasets:
         learning = dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
+        learning = 0 if dataset.dataset_id in reused else learning
         steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
         agent_steps += steps
-        gradient_steps += online_updates(dataset, learning)
+        gradient_steps += online_updates(dataset, learning) if learning else 0
         if dataset not in by_fleet:
             collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
-    for group in group_datasets(by_fleet, spec.name):
+    for group in groups:
         first, k = group.datasets[0], len(group.datasets)
         learning = first.n_steps if first.policy == "learning" else first.train_timesteps
+        learning = 0 if first.dataset_id in reused else learning
         acting = 0 if first.policy == "learning" else first.n_steps
         collecting.append(k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE)
     for run in pending:
@@ -400,7 +416,10 @@ def plan_sweep(
     parallel = max(1, min(workers, os.cpu_count() or 1))
     seconds = sum(_makespan(phase, parallel) for phase in (collecting, fleet_seconds, single_seconds))
     n_done = len(spec.runs) - len(pending)
-    return SweepPlan(experiment, spec.name, len(spec.runs), n_done, agent_steps, gradient_steps, len(datasets), seconds)
+    fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
+    return SweepPlan(
+        experiment, spec.name, len(spec.runs), n_done, agent_steps, gradient_steps, len(datasets), seconds, fleet_ids
+    )
 
 
 def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: int, engine: str) -> list[SweepPlan]:
@@ -419,10 +438,11 @@ def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: 
         for name in experiment_sweeps(experiment):
             first.setdefault(name, experiment)
     root, record = Path(out) / "runs", Record.read(out)
-    plans = []
+    plans: list[SweepPlan] = []
     for name, experiment in first.items():
         spec = profile_spec(name, profile)
-        plans.append(plan_sweep(experiment, spec, root, workers, engine, record.finished(spec)))
+        before = [dataset for earlier in plans for dataset in earlier.fleet_datasets]
+        plans.append(plan_sweep(experiment, spec, root, workers, engine, record.finished(spec), before))
     return plans
 
 
