@@ -139,8 +139,8 @@ def write_record(
     :param drift: the drift analysis's residuals
     """
     folder = Path(folder)
-    if not results.empty:
-        write_csv(results, folder / RESULTS_FILE)
+    if not results.empty:  # in one order whatever the sweeps' order: a rewrite changes only the rows that changed
+        write_csv(results.sort_values([*KEY, "timestep"], kind="stable"), folder / RESULTS_FILE)
     if seconds:
         runs = [{"sweep": sweep, "run_id": run_id, "seconds": round(value, 3)} for (sweep, run_id), value in seconds.items()]
         write_csv(pd.DataFrame(runs).sort_values(KEY), folder / RUNS_FILE)
