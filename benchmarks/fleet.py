@@ -23,13 +23,12 @@ import time
 from collections.abc import Callable
 
 import gymnasium as gym
-import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import DQN
 
 from sb3_dbrm import DBRM
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
+from sb3_dbrm.experiments.speed import random_dataset
 from sb3_dbrm.fleet import Fleet
 from sb3_dbrm.offline import TransitionDataset, train_offline
 
@@ -77,28 +76,6 @@ def interleaved_medians(timers: dict[str, Callable[[], float]], rounds: int) -> 
         for name, timer in timers.items():
             rates[name].append(timer())
     return {name: statistics.median(values) for name, values in rates.items()}
-
-
-def random_dataset(env_id: str, n: int, seed: int = 0) -> TransitionDataset:
-    """n random transitions with the env's spaces (the rate does not depend on their content)."""
-    env = gym.make(env_id)
-    rng = np.random.default_rng(seed)
-    space = env.observation_space
-    assert isinstance(space, spaces.Box) and isinstance(env.action_space, spaces.Discrete)
-    low, high = np.maximum(space.low, -1), np.minimum(space.high, 1)
-    observations = rng.uniform(low, high, size=(n, *space.shape)).astype(np.float32)
-    next_observations = rng.uniform(low, high, size=(n, *space.shape)).astype(np.float32)
-    terminated = rng.random(n) < 0.01
-    return TransitionDataset(
-        observations,
-        rng.integers(env.action_space.n, size=n),
-        -np.ones(n, dtype=np.float32),
-        next_observations,
-        terminated,
-        np.zeros(n, dtype=bool),
-        space,
-        env.action_space,
-    )
 
 
 def sb3_offline_timer(model_class: type[DQN], dataset: TransitionDataset, env_id: str, steps: int) -> Callable[[], float]:

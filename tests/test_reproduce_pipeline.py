@@ -17,12 +17,14 @@ from sb3_dbrm.experiments import reproduce as reproduce_module
 from sb3_dbrm.experiments.record import Record
 from sb3_dbrm.experiments.reproduce import (
     EXPERIMENTS,
+    FLEET_OFFLINE_RATE,
     FLEET_ONLINE_RATE,
     SB3_ONLINE_RATE,
     Reproduction,
     fleet_rate,
     main,
     plan,
+    plan_text,
     profile_spec,
     reproduce,
 )
@@ -185,6 +187,23 @@ def test_the_thesis_plan_counts_the_thesis_compute():
     assert by_sweep["offline"].seconds > 30 * 1_875_000 / SB3_ONLINE_RATE["dqn"] / 2
     assert offline["offline"].seconds < by_sweep["offline"].seconds / 5
     assert offline["pnorm_offline"].seconds < by_sweep["pnorm_offline"].seconds / 5
+
+
+def test_the_plan_is_scaled_by_the_speed_measured_now():
+    from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed, measure_speed
+
+    speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS], steps=20)
+    assert speed.rate > 0 and speed.factor == pytest.approx(speed.rate / FLEET_OFFLINE_RATE[SPEED_MEMBERS])
+    with pytest.raises(ValueError, match="reference"):
+        measure_speed(0.0)
+    at_rates = plan(["offline"], "thesis", "nowhere", workers=2, engine="fleet")
+    slow = plan(["offline"], "thesis", "nowhere", workers=2, engine="fleet", speed=0.4)
+    for fast_plan, slow_plan in zip(at_rates, slow, strict=True):
+        assert slow_plan.seconds == pytest.approx(fast_plan.seconds / 0.4)
+        assert slow_plan.agent_steps == fast_plan.agent_steps
+    text = plan_text(slow, ["offline"], 2, "fleet", Speed(2_475.0, 6_187.0))
+    assert "times 0.40, this machine's speed now" in text and "2,475 updates/s just now against 6,187 then" in text
+    assert '"Fleet throughput"); evaluations and the load' in plan_text(at_rates, ["offline"], 2, "fleet")
 
 
 def test_fleet_rates_are_the_measured_ones_at_measured_sizes_and_between_them_else():

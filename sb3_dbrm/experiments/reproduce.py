@@ -41,6 +41,7 @@ from sb3_dbrm.experiments.record import KEY, Record, same_evaluations, write_rec
 from sb3_dbrm.experiments.results import collect_results
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SpecError, SweepSpec, parse_spec
+from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed, measure_speed
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
@@ -279,6 +280,8 @@ FLEET_OFFLINE_RATE = {1: 1304.0, 8: 6187.0, 32: 12990.0, 128: 16690.0}
 # README's "Fleet throughput"): agent-steps per second, all members together; learning collectors run at
 # FLEET_ONLINE_RATE
 FLEET_ACTING_RATE = 62_939.0
+# a plan longer than this (at the rates above) is scaled by this machine's speed now, measured in a few seconds
+SPEED_CHECK_ABOVE = 15 * 60.0
 
 
 def fleet_rate(rates: dict[int, float], members: int) -> float:
@@ -349,6 +352,7 @@ def plan_sweep(
     engine: str,
     recorded: Iterable[str] = (),
     collected_before: Iterable[str] = (),
+    speed: float = 1.0,
 ) -> SweepPlan:
     """
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
@@ -368,6 +372,8 @@ def plan_sweep(
     :param engine: ``fleet`` or ``sb3``
     :param recorded: the run ids finished in the output folder's record (``results.csv``), not counted either
     :param collected_before: ids of the datasets that earlier sweeps collect on the fleet engine
+    :param speed: this machine's speed now relative to the measured rates' (:class:`~sb3_dbrm.experiments.speed.Speed`'s
+        factor): the times are divided by it
     :return: the plan
     """
     recorded, before = set(recorded), set(collected_before)
@@ -414,7 +420,7 @@ def plan_sweep(
         if run not in fleets
     ]
     parallel = max(1, min(workers, os.cpu_count() or 1))
-    seconds = sum(_makespan(phase, parallel) for phase in (collecting, fleet_seconds, single_seconds))
+    seconds = sum(_makespan(phase, parallel) for phase in (collecting, fleet_seconds, single_seconds)) / speed
     n_done = len(spec.runs) - len(pending)
     fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
     return SweepPlan(
@@ -422,7 +428,9 @@ def plan_sweep(
     )
 
 
-def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: int, engine: str) -> list[SweepPlan]:
+def plan(
+    experiments: list[str], profile: str, out: str | os.PathLike, workers: int, engine: str, speed: float = 1.0
+) -> list[SweepPlan]:
     """
     What the reproduction will run: each sweep of the experiments once, under the first experiment that needs it.
 
@@ -431,6 +439,7 @@ def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: 
     :param out: the output folder (runs under ``out/runs``)
     :param workers: parallel tasks
     :param engine: ``fleet`` or ``sb3``
+    :param speed: this machine's speed now relative to the measured rates' (the times are divided by it)
     :return: one plan per sweep, in the order they run
     """
     first: dict[str, str] = {}
@@ -442,7 +451,7 @@ def plan(experiments: list[str], profile: str, out: str | os.PathLike, workers: 
     for name, experiment in first.items():
         spec = profile_spec(name, profile)
         before = [dataset for earlier in plans for dataset in earlier.fleet_datasets]
-        plans.append(plan_sweep(experiment, spec, root, workers, engine, record.finished(spec), before))
+        plans.append(plan_sweep(experiment, spec, root, workers, engine, record.finished(spec), before, speed))
     return plans
 
 
@@ -452,7 +461,7 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 60:.0f} min" if seconds < 90 * 60 else f"{seconds / 3600:.1f} h"
 
 
-def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engine: str) -> str:
+def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engine: str, speed: Speed | None = None) -> str:
     """
     The planned compute as the command prints it before it starts: per sweep and in total.
 
@@ -460,6 +469,7 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
     :param experiments: the experiments asked for (those without a sweep of their own are named below the table)
     :param workers: parallel tasks
     :param engine: ``fleet`` or ``sb3``
+    :param speed: the speed the plans were scaled by, measured just before (``None``: the measured rates as they are)
     :return: the text
     """
     parallel = max(1, min(workers, os.cpu_count() or 1))
@@ -495,10 +505,18 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
         )
         return "  ".join(padded).rstrip()
 
+    if speed is None:
+        rates = '(README, "Fleet throughput"); evaluations and the load of other jobs not counted.'
+    else:
+        rates = (
+            f"(README, \"Fleet throughput\") times {speed.factor:.2f}, this machine's speed now, other jobs' load"
+            f" included (a DBRM fleet of {SPEED_MEMBERS} made {speed.rate:,.0f} updates/s just now against"
+            f" {speed.reference:,.0f} then); evaluations not counted."
+        )
     lines = [
         f"Planned compute ({engine} engine, {parallel} task{'s' if parallel > 1 else ''} at a time): an estimate, at the"
         " rates measured on a 2-core machine",
-        '(README, "Fleet throughput"); evaluations and the load of other jobs not counted.',
+        rates,
         line(header),
         *(line(row) for row in rows),
         line(total),
@@ -1043,11 +1061,12 @@ def main(argv: list[str] | None = None) -> int:
         for experiment in experiments:  # every spec is checked before anything runs
             for name in experiment_sweeps(experiment):
                 profile_spec(name, args.profile)
-        print(
-            plan_text(
-                plan(experiments, args.profile, args.out, args.workers, args.engine), experiments, args.workers, args.engine
-            )
-        )
+        plans = plan(experiments, args.profile, args.out, args.workers, args.engine)
+        speed = None
+        if not args.report_only and sum(p.seconds for p in plans) > SPEED_CHECK_ABOVE:
+            speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS])
+            plans = plan(experiments, args.profile, args.out, args.workers, args.engine, speed.factor)
+        print(plan_text(plans, experiments, args.workers, args.engine, speed))
         if args.report_only:
             print("--report-only: nothing is trained; the report covers the runs done")
         sys.stdout.flush()
