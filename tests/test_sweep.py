@@ -279,3 +279,75 @@ def test_ray_executor(tmp_path):
         ray.shutdown()
     assert [outcome.status for outcome in report.outcomes] == ["done", "done"]
     assert len(pd.read_csv(report.results_path)) == 2 * 3
+
+
+class HeldPool:
+    """A pool that runs tasks in the order submitted, except the datasets of one env, collected last of all."""
+
+    def __init__(self, held_env: str) -> None:
+        self.held_env, self.queue, self.log = held_env, [], []
+
+    @staticmethod
+    def name(task) -> tuple[str, str]:
+        from sb3_dbrm.experiments.fleet_datasets import DatasetGroup
+
+        if isinstance(task, DatasetGroup):
+            return "datasets", task.datasets[0].env_id
+        return "fleet", task.runs[0].env_id
+
+    def submit(self, function, task, root) -> None:
+        self.queue.append((function, task, root))
+        self.log.append(("submit", *self.name(task)))
+
+    def completed(self):
+        while self.queue:
+            held = [self.name(task) == ("datasets", self.held_env) for _, task, _ in self.queue]
+            function, task, root = self.queue.pop(held.index(False) if False in held else 0)
+            self.log.append(("done", *self.name(task)))
+            yield function(task, root)
+
+
+@pytest.mark.parametrize("failing", [None, "Acrobot-v1"])
+def test_a_fleet_trains_as_soon_as_its_datasets_are_collected(failing, tmp_path, monkeypatch):
+    from contextlib import contextmanager
+
+    from sb3_dbrm.experiments import sweep as sweep_module
+    from sb3_dbrm.experiments.runs import Outcome
+
+    envs = ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"]
+    spec = parse_spec(
+        tiny_spec(mode="offline", grid={"algo": ["dbrm"], "env": envs, "seed": [0, 1]}, dataset={"algo": "dqn", "n_steps": 50})
+    )
+    pool = HeldPool(held_env="MountainCar-v0")
+
+    @contextmanager
+    def executor(*args):
+        yield pool
+
+    def collect(group, root):
+        status = "failed" if group.datasets[0].env_id == failing else "done"
+        return [Outcome("dataset", d.dataset_id, status, summary={"n_steps": 50, "n_episodes": 1}) for d in group.datasets]
+
+    def train(group, root):
+        summary = {"mc_return": 0.0, "ci_low": 0.0, "ci_high": 0.0, "timestep": 100}
+        return [Outcome("run", run.run_id, "done", summary=summary) for run in group.runs]
+
+    monkeypatch.setattr(sweep_module, "_executor", executor)
+    monkeypatch.setattr(sweep_module, "execute_dataset_fleet", collect)
+    monkeypatch.setattr(sweep_module, "execute_fleet", train)
+    report = run_sweep(spec, tmp_path, workers=2, progress=False, engine="fleet")
+    log = pool.log
+    # every collection is submitted first; the CartPole and Acrobot fleets train before MountainCar's datasets are in
+    assert [entry[1] for entry in log[:3]] == ["datasets"] * 3
+    held = log.index(("done", "datasets", "MountainCar-v0"))
+    assert log.index(("done", "fleet", "CartPole-v1")) < held
+    assert log.index(("submit", "fleet", "MountainCar-v0")) > held
+    statuses = {(o.kind, o.task_id): o.status for o in report.outcomes}
+    assert len(statuses) == 12
+    for run in spec.runs:
+        assert statuses[("run", run.run_id)] == ("failed" if run.env_id == failing else "done")
+    if failing:  # the runs on a failed dataset fail with it, and no fleet is trained for them
+        assert ("submit", "fleet", failing) not in log
+        assert all(o.error.startswith("its dataset") for o in report.outcomes if o.kind == "run" and o.status == "failed")
+    else:
+        assert log.index(("done", "fleet", "Acrobot-v1")) < held

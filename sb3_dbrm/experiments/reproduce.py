@@ -339,11 +339,6 @@ class SweepPlan:
     fleet_datasets: tuple[str, ...] = ()
 
 
-def _makespan(seconds: list[float], parallel: int) -> float:
-    # tasks given to ``parallel`` workers as they free up: no less than the longest, nor than an even split
-    return max(sum(seconds) / parallel, max(seconds)) if seconds else 0.0
-
-
 def plan_sweep(
     experiment: str,
     spec: SweepSpec,
@@ -357,8 +352,8 @@ def plan_sweep(
     """
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
 
-    The sweep runner's phases follow each other: the datasets, then the fleets, then the runs trained as single SB3
-    models; each phase's tasks share ``min(workers, CPUs)`` cores, one each. Evaluations and diagnostics are not
+    The sweep runner's tasks share ``min(workers, CPUs)`` cores, one each: the datasets first, and each fleet or
+    single run as soon as its datasets are done. Evaluations and diagnostics are not
     counted, nor the load of other jobs. On the fleet engine the datasets that differ only in seed are collected
     as one fleet (its learning at the fleet's online rate, its acting at :data:`FLEET_ACTING_RATE`); on the SB3
     engine each dataset is one model, and collecting without learning is counted at the learning rate. A fleet of
@@ -420,7 +415,11 @@ def plan_sweep(
         if run not in fleets
     ]
     parallel = max(1, min(workers, os.cpu_count() or 1))
-    seconds = sum(_makespan(phase, parallel) for phase in (collecting, fleet_seconds, single_seconds)) / speed
+    # runs start as their datasets are done: no less than an even split of all the tasks, nor than the longest
+    # collection followed by the longest training
+    tasks = [*collecting, *fleet_seconds, *single_seconds]
+    chain = max(collecting, default=0.0) + max([*fleet_seconds, *single_seconds], default=0.0)
+    seconds = max(sum(tasks) / parallel, chain, max(tasks, default=0.0)) / speed
     n_done = len(spec.runs) - len(pending)
     fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
     return SweepPlan(

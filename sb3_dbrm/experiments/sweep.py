@@ -4,7 +4,8 @@
 Each run works in its own folder under a lock and marks itself done last, so a finished run is never
 redone, a sweep killed and restarted with the same command redoes only its unfinished runs, and runners
 sharing an output folder split the runs between them. Offline sweeps collect their datasets first (each
-once, shared by the runs that train on it), then train. See ``docs/experiments.md``.
+once, shared by the runs that train on it); each fleet or run starts training as soon as its datasets are
+collected, while others are still being collected. See ``docs/experiments.md``.
 """
 
 import argparse
@@ -12,8 +13,9 @@ import json
 import multiprocessing
 import os
 import sys
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,12 +95,79 @@ def _lost(task: RunConfig | DatasetConfig | FleetGroup | DatasetGroup, error: Ex
 
 # a task's function gives one outcome (a run, a dataset) or several (a fleet's runs)
 Result = Outcome | list[Outcome]
-Map = Callable[[Callable[[Any, str], Result], list[Any], str], Iterator[Result]]
+Task = RunConfig | DatasetConfig | FleetGroup | DatasetGroup
+
+
+class _SerialPool:
+    """Tasks run one after the other in this process, in the order submitted (tasks may be added meanwhile)."""
+
+    def __init__(self) -> None:
+        self.queue: deque[tuple[Callable[[Any, str], Result], Task, str]] = deque()
+
+    def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
+        self.queue.append((function, task, root))
+
+    def completed(self) -> Iterator[Result]:
+        """Each task's result as it finishes, until none is left."""
+        while self.queue:
+            function, task, root = self.queue.popleft()
+            yield function(task, root)
+
+
+class _ProcessPool:
+    """Tasks run by a process pool as its workers free up, in the order submitted; results as they come."""
+
+    def __init__(self, pool: ProcessPoolExecutor) -> None:
+        self.pool = pool
+        self.pending: dict[Future, Task] = {}
+
+    def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
+        self.pending[self.pool.submit(function, task, root)] = task
+
+    def completed(self) -> Iterator[Result]:
+        """Each task's result as it finishes, until none is left (tasks submitted meanwhile included)."""
+        while self.pending:
+            done, _ = wait(list(self.pending), return_when=FIRST_COMPLETED)
+            for future in done:
+                task = self.pending.pop(future)
+                try:
+                    yield future.result()
+                except Exception as error:  # the worker died (a task's own errors come back as outcomes)
+                    yield _lost(task, error)
+
+
+class _RayPool:
+    """Tasks run as Ray tasks of one CPU each; results as they come."""
+
+    def __init__(self) -> None:
+        self.pending: dict[Any, Task] = {}
+        self.remotes: dict[Callable[[Any, str], Result], Any] = {}
+
+    def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
+        import ray
+
+        remote = self.remotes.setdefault(function, ray.remote(num_cpus=1)(function))
+        self.pending[remote.remote(task, root)] = task
+
+    def completed(self) -> Iterator[Result]:
+        """Each task's result as it finishes, until none is left (tasks submitted meanwhile included)."""
+        import ray
+
+        while self.pending:
+            (ready,), _ = ray.wait(list(self.pending), num_returns=1)
+            task = self.pending.pop(ready)
+            try:
+                yield ray.get(ready)
+            except Exception as error:  # the worker died (a task's own errors come back as outcomes)
+                yield _lost(task, error)
+
+
+Pool = _SerialPool | _ProcessPool | _RayPool
 
 
 @contextmanager
-def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]:
-    """A ``map(function, tasks, root)`` yielding ``function(task, root)`` outcomes as they finish."""
+def _executor(executor: str, workers: int, address: str | None) -> Iterator[Pool]:
+    """A pool to submit ``function(task, root)`` calls to and take their outcomes from as they finish."""
     if executor == "ray":
         import ray
 
@@ -108,38 +177,17 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Map]
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
             else:
                 ray.init(address=address, log_to_driver=False)
-
-        def ray_map(function: Callable[[Any, str], Result], tasks: list[Any], root: str) -> Iterator[Result]:
-            remote = ray.remote(num_cpus=1)(function)
-            pending = {remote.remote(task, root): task for task in tasks}
-            while pending:
-                (ready,), _ = ray.wait(list(pending), num_returns=1)
-                task = pending.pop(ready)
-                try:
-                    yield ray.get(ready)
-                except Exception as error:  # the worker died (a task's own errors come back as outcomes)
-                    yield _lost(task, error)
-
         try:
-            yield ray_map
+            yield _RayPool()
         finally:
             if started_here:
                 ray.shutdown()
     elif workers == 1:
-        yield lambda function, tasks, root: (function(task, root) for task in tasks)
+        yield _SerialPool()
     else:
-        # spawn: workers start clean, without the parent's torch threads; one pool for every phase
+        # spawn: workers start clean, without the parent's torch threads; one pool for every task
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-
-            def pool_map(function: Callable[[Any, str], Result], tasks: list[Any], root: str) -> Iterator[Result]:
-                futures = {pool.submit(function, task, root): task for task in tasks}
-                for future in as_completed(futures):
-                    try:
-                        yield future.result()
-                    except Exception as error:  # the worker died (a task's own errors come back as outcomes)
-                        yield _lost(futures[future], error)
-
-            yield pool_map
+            yield _ProcessPool(pool)
 
 
 def _describe(outcome: Outcome) -> str:
@@ -157,6 +205,11 @@ def _describe(outcome: Outcome) -> str:
     if outcome.seconds:
         text += f" ({outcome.seconds:.1f}s)"
     return text
+
+
+def needs(run: RunConfig, dataset_ids: set[str]) -> bool:
+    """Whether a run trains on one of these datasets."""
+    return run.dataset is not None and run.dataset.dataset_id in dataset_ids
 
 
 def run_sweep(
@@ -220,7 +273,7 @@ def run_sweep(
     n_tasks = len(pending_runs) + len(pending_datasets)
     with (
         # nothing to run: no pool (nor Ray) to start
-        _executor(executor if n_tasks else "process", min(workers, max(n_tasks, 1)), address) as pool_map,
+        _executor(executor if n_tasks else "process", min(workers, max(n_tasks, 1)), address) as pool,
         (
             Progress(*columns, console=console, transient=False, disable=not progress)
             if display is None
@@ -241,19 +294,48 @@ def run_sweep(
         # Datasets first: the runs that share one then start together instead of waiting on its lock
         # on the fleet engine the datasets that differ only in their seed are collected as one fleet
         fleet_datasets = [dataset for dataset in pending_datasets if engine == "fleet" and fleet_collects(dataset)]
-        record(pool_map(execute_dataset_fleet, group_datasets(fleet_datasets, spec.name), root))
-        record(pool_map(execute_dataset, [dataset for dataset in pending_datasets if dataset not in fleet_datasets], root))
-        failed = {o.task_id for o in outcomes if o.kind == "dataset" and o.status == "failed"}
-        runnable = [run for run in pending_runs if run.dataset is None or run.dataset.dataset_id not in failed]
-        record(
-            Outcome("run", run.run_id, "failed", error=f"its dataset {run.dataset.dataset_id} failed")
-            for run in pending_runs
-            if run.dataset is not None and run.dataset.dataset_id in failed
-        )
-        fleet_runs = [run for run in runnable if engine == "fleet" and fleet_supports(run)]
-        # the fleets first: the largest tasks, so that the single runs fill the workers' gaps after them
-        record(pool_map(execute_fleet, group_runs(fleet_runs), root))
-        record(pool_map(execute_run, [run for run in runnable if run not in fleet_runs], root))
+        for group in group_datasets(fleet_datasets, spec.name):
+            pool.submit(execute_dataset_fleet, group, root)
+        for dataset in pending_datasets:
+            if dataset not in fleet_datasets:
+                pool.submit(execute_dataset, dataset, root)
+        # each fleet (each single run) starts once its datasets are collected, while others still are
+        unsettled = {dataset.dataset_id for dataset in pending_datasets}
+        failed: set[str] = set()
+        fleet_runs = [run for run in pending_runs if engine == "fleet" and fleet_supports(run)]
+        waiting: list[tuple[RunConfig, ...]] = [group.runs for group in group_runs(fleet_runs)]
+        waiting += [(run,) for run in pending_runs if run not in fleet_runs]
+
+        def release() -> None:
+            """Submit the waiting fleets and runs whose datasets are all settled (those of failed ones fail)."""
+            ready = [runs for runs in waiting if not any(needs(run, unsettled) for run in runs)]
+            waiting[:] = [runs for runs in waiting if runs not in ready]
+            runnable = []
+            for runs in ready:
+                for run in runs:
+                    if needs(run, failed):
+                        assert run.dataset is not None
+                        record([Outcome("run", run.run_id, "failed", error=f"its dataset {run.dataset.dataset_id} failed")])
+                    else:
+                        runnable.append(run)
+            released = [run for run in runnable if run in fleet_runs]
+            # the fleets first: the largest tasks, so that the single runs fill the workers' gaps after them
+            for group in group_runs(released):
+                pool.submit(execute_fleet, group, root)
+            for run in runnable:
+                if run not in released:
+                    pool.submit(execute_run, run, root)
+
+        release()  # the runs that need no dataset to be collected
+        for item in pool.completed():
+            record([item])
+            for outcome in item if isinstance(item, list) else [item]:
+                if outcome.kind == "dataset":
+                    unsettled.discard(outcome.task_id)
+                    if outcome.status == "failed":
+                        failed.add(outcome.task_id)
+            if waiting:
+                release()
         if display is not None:  # the caller's display goes on without this sweep's bar
             bar.remove_task(task)
 
