@@ -158,10 +158,11 @@ def test_factor_sweeps_change_one_thing_from_the_thesis_settings():
                 "algorithm": [("DQN", "DoubleDQN")],
                 **{f"policy_kwargs.{key}": [(None, json.dumps(value).strip('"'))] for key, value in head.items()},
             },
+            # against DBRMPolicy's defaults: 64-64 tanh is DBRM's already, and a ReLU its head's default activation
             "dbrm": {
-                "policy_kwargs.net_arch": [(None, "[64, 64]")],
-                "policy_kwargs.activation_fn": [(None, "tanh")],
-                **{f"policy_kwargs.{key}": [(None, json.dumps(value).strip('"'))] for key, value in head.items()},
+                "policy_kwargs.dueling": [("false", "true")],
+                "policy_kwargs.head_net_arch": [("[]", "[256]")],
+                "policy_kwargs.head_init": [("torch", "glorot")],
             },
         },
     }

@@ -200,9 +200,30 @@ def hyperparameter(run: RunConfig | DatasetConfig, key: str) -> Any:
     return inspect.signature(ALGORITHMS[run.algo]).parameters[key].default
 
 
+@functools.cache
+def policy_defaults(algo: str, env_id: str) -> dict[str, Any]:
+    """
+    The keyword arguments an algorithm's ``MlpPolicy`` is built with when ``policy_kwargs`` leaves them out.
+
+    :param algo: a key of :data:`ALGORITHMS`
+    :param env_id: the env (its spaces)
+    :return: the policy's constructor parameters (``net_arch``, ``activation_fn``, the Q-head options, ...)
+    """
+    env = gym.make(env_id)
+    try:
+        policy_class = ALGORITHMS[algo].policy_aliases["MlpPolicy"]
+        with th.random.fork_rng(devices=[]):  # its initial weights draw from torch's generator: leave it as it was
+            policy = policy_class(env.observation_space, env.action_space, lambda _: 1e-3)  # type: ignore[call-arg]
+    finally:
+        env.close()
+    return policy._get_constructor_parameters()
+
+
 def _setting_text(value: Any) -> str | None:
     if value is None:
         return None
+    if isinstance(value, type):  # an activation: as the specs name it
+        return value.__name__.lower()
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, float):
@@ -230,8 +251,9 @@ def setting_changes(base: SweepSpec, variant: SweepSpec) -> dict[str, dict[str, 
     What a sweep changes from another's runs (a factor sweep from the thesis settings of the on-policy sweep).
 
     Each run is compared with the base run of its env and seed and of its algorithm, else of the algorithm it
-    subclasses (Double DQN with DQN). A hyperparameter one of them leaves out is its algorithm's default; a key of
-    a dict (``policy_kwargs.dueling``) that the base leaves out has no before value.
+    subclasses (Double DQN with DQN). A hyperparameter one of them leaves out is its algorithm's default, a policy
+    option its policy's default (:func:`policy_defaults`: DBRM's is 64-64 tanh); another key of a dict, or a policy
+    option the base's policy does not have (DQN's has no ``dueling``), has no before value.
 
     :param base: the sweep compared with
     :param variant: the sweep that changes something
@@ -253,6 +275,8 @@ def setting_changes(base: SweepSpec, variant: SweepSpec) -> dict[str, dict[str, 
                     values.append(settings[key])
                 elif "." not in key and key in inspect.signature(ALGORITHMS[owner.algo]).parameters:
                     values.append(hyperparameter(owner, key))
+                elif key.startswith("policy_kwargs."):  # the policy's own default, if it has the option
+                    values.append(policy_defaults(owner.algo, owner.env_id).get(key.split(".", 1)[1]))
                 else:
                     values.append(None)
             old, new = (_setting_text(value) for value in values)
