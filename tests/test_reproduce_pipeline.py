@@ -371,3 +371,17 @@ def test_a_recorded_run_trained_again_for_its_model_is_checked_against_its_recor
     report_only = Reproduction(tmp_path, "smoke", workers=1, train=False)
     report_only.sweep("onpolicy")
     assert report_only.with_models("onpolicy", wanted) and not report_only.with_models("onpolicy", {spec.runs[0].run_id})
+
+
+def test_the_pnorm_section_says_what_it_covers_of_the_thesis_before_and_after_its_runs(tmp_path):
+    from sb3_dbrm.reports.thesis import pnorm_scope
+
+    text = pnorm_scope(2_500_000, 90, 30)
+    assert "90 runs are 2 500 000 gradient steps long, the length of the thesis's Fig. B.1" in text
+    assert "30 more runs of 10 000 000 steps here, 300M gradient steps" in text and "(225M)" in text
+    short = pnorm_scope(300, 6, 2)
+    assert "6 runs are 300 gradient steps long, where the thesis's Fig. B.1 (p = 2, 6 and 10) is 2 500 000" in short
+    # the unfinished section says it from the spec that will run: smoke, Acrobot, p = 2, 6, 10, seeds 0 and 1
+    section = Reproduction(tmp_path, "smoke", workers=1, train=False).section("pnorm")
+    assert section.progress == "0 of 6 runs done"
+    assert "6 runs are 300 gradient steps long" in section.markdown and "2 more runs of 10 000 000" in section.markdown

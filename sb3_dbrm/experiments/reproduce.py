@@ -828,7 +828,15 @@ class Reproduction:
         if n_done == n_runs:
             return None
         detail = ", ".join(f"`{self.specs[name].name}` {self.done[name][0]} of {self.done[name][1]}" for name in names)
-        return incomplete_section(TITLES[experiment], n_done, n_runs, f"Runs done per sweep: {detail}.")
+        detail = f"Runs done per sweep: {detail}."
+        if experiment == "pnorm":  # what the runs will cover, said before they are done
+            from sb3_dbrm.reports.thesis import pnorm_scope
+
+            runs = self.specs["pnorm"].runs
+            top = max(run.extra.get("p", 2.0) for run in runs)
+            n_long = sum(run.extra.get("p", 2.0) == top for run in runs)
+            detail += "\n\n" + pnorm_scope(max(run.n_timesteps for run in runs), len(runs), n_long)
+        return incomplete_section(TITLES[experiment], n_done, n_runs, detail)
 
     def model_path(self, experiment: str, run_id: str) -> Path:
         """The saved final model of a run."""

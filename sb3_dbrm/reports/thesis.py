@@ -162,6 +162,41 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
     return Section(TITLES["offline"], "fig4_3_offline.png", final_table(frame), claims)
 
 
+# Fig. B.1 trains p = 2, 6 and 10 for 2.5 million updates on the exploration buffer; Fig. 4.5 trains p = 10 on
+# for 10 million on the same buffer
+THESIS_PNORM_UPDATES = 2_500_000
+THESIS_LONG_UPDATES = 10_000_000
+
+
+def pnorm_scope(n_updates: int, n_runs: int, n_long: int) -> str:
+    """
+    What the p-norm runs cover of the thesis's two figures, and why not the other one.
+
+    :param n_updates: the runs' gradient steps
+    :param n_runs: the runs
+    :param n_long: those of the largest p (the ones Fig. 4.5 trains on)
+    :return: the paragraph
+    """
+    extra = n_long * THESIS_LONG_UPDATES
+    if n_updates == THESIS_PNORM_UPDATES:
+        length = "the length of the thesis's Fig. B.1 (p = 2, 6 and 10)"
+    else:
+        length = f"where the thesis's Fig. B.1 (p = 2, 6 and 10) is {_steps(THESIS_PNORM_UPDATES)} long"
+    return (
+        f"These {n_runs} runs are {_steps(n_updates)} gradient steps long, {length}. Its Fig. 4.5 trains p = 10 on to "
+        f"{_steps(THESIS_LONG_UPDATES)} steps on the same buffer: {n_long} more runs of {_steps(THESIS_LONG_UPDATES)} "
+        f"steps here, {extra / 1e6:.0f}M gradient steps, more than all {n_runs} runs of this figure "
+        f"({n_runs * n_updates / 1e6:.0f}M), which this 2-core machine cannot give in the sittings it has. So the "
+        "claim below is decided at the end of these runs, not at Fig. 4.5's 10M, where the thesis reports p = 10 "
+        'learning non-trivial policies on Acrobot (at 2.5M it saw p = 10 "performing better" there): a "not '
+        'reproduced" here would not contradict the 10M result.'
+    )
+
+
+def _steps(value: int) -> str:
+    return f"{value:,}".replace(",", " ")
+
+
 def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.5 / B.1: PNormDBRM with several p on the exploration buffer."""
     learning_figure(
@@ -187,7 +222,10 @@ def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
                 f"p = {top:g} significantly above p = 2, and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
             )
         )
-    return Section(TITLES["pnorm"], "fig4_5_pnorm.png", final_table(frame, ("env", "p")), claims)
+    finals = final_rows(frame)
+    top = finals["p"] == finals["p"].max()
+    scope = pnorm_scope(int(frame["timestep"].max()), len(finals), int(top.sum()))
+    return Section(TITLES["pnorm"], "fig4_5_pnorm.png", scope + "\n\n" + final_table(frame, ("env", "p")), claims)
 
 
 def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Section:
