@@ -44,6 +44,7 @@ from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, Spec
 from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed, measure_speed
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
+from sb3_dbrm.reports.sections import steps_text
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
@@ -410,18 +411,22 @@ def plan_sweep(
 
     # the datasets whose fleet starts from the collectors of the same learning: no learning of their own
     reused = {d.dataset_id for group in groups if all(map(has_source, group.datasets)) for d in group.datasets}
+
+    def learning_steps(dataset: DatasetConfig) -> int:
+        if dataset.dataset_id in reused:
+            return 0
+        return dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
+
     for dataset in datasets:
-        learning = dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
-        learning = 0 if dataset.dataset_id in reused else learning
+        learning = learning_steps(dataset)
         steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
         agent_steps += steps
-        gradient_steps += online_updates(dataset, learning) if learning else 0
+        gradient_steps += online_updates(dataset, learning)
         if dataset not in by_fleet:
             collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
     for group in groups:
         first, k = group.datasets[0], len(group.datasets)
-        learning = first.n_steps if first.policy == "learning" else first.train_timesteps
-        learning = 0 if first.dataset_id in reused else learning
+        learning = learning_steps(first)
         acting = 0 if first.policy == "learning" else first.n_steps
         collecting.append(k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE)
     for run in pending:
@@ -502,8 +507,8 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
             p.experiment,
             p.sweep,
             f"{p.n_done} of {p.n_runs}",
-            _steps(p.agent_steps),
-            _steps(p.gradient_steps),
+            steps_text(p.agent_steps),
+            steps_text(p.gradient_steps),
             str(p.n_datasets),
             _duration(p.seconds),
         )
@@ -513,8 +518,8 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
         "total",
         "",
         f"{sum(p.n_done for p in plans)} of {sum(p.n_runs for p in plans)}",
-        _steps(sum(p.agent_steps for p in plans)),
-        _steps(sum(p.gradient_steps for p in plans)),
+        steps_text(sum(p.agent_steps for p in plans)),
+        steps_text(sum(p.gradient_steps for p in plans)),
         str(sum(p.n_datasets for p in plans)),
         _duration(sum(p.seconds for p in plans)),
     )
@@ -554,10 +559,6 @@ def _choices(values: Iterable[Any]) -> str:
     return " or ".join(dict.fromkeys(str(value) for value in values))
 
 
-def _steps(value: int) -> str:
-    return f"{value:,}".replace(",", " ")
-
-
 def settings_text(specs: Iterable[SweepSpec]) -> str:
     """
     The report's sentences on how runs were evaluated and their losses averaged, from the specs that ran.
@@ -570,7 +571,7 @@ def settings_text(specs: Iterable[SweepSpec]) -> str:
         return ""
     windows = _choices(f"1/{run.n_evals - 1}" if run.n_evals > 2 else "all" for run in runs)
     caps = _choices(
-        "uncapped" if run.eval_max_episode_steps is None else f"capped at {_steps(run.eval_max_episode_steps)} steps"
+        "uncapped" if run.eval_max_episode_steps is None else f"capped at {steps_text(run.eval_max_episode_steps)} steps"
         for run in runs
     )
     return (
@@ -1031,7 +1032,7 @@ def reproduce(
         f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}{flags}`"
         f" in {total / 60:.1f} minutes ({os.cpu_count()} CPUs)."
         + (f" Not in this report: {', '.join(others)}." if others else ""),
-        f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({_steps(N_RESAMPLES)} resamples,"
+        f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({steps_text(N_RESAMPLES)} resamples,"
         " scipy.stats.bootstrap)" + (";" if job.specs else "."),
         *settings_text(job.specs.values()).splitlines(),
         "",

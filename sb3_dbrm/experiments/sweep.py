@@ -114,33 +114,52 @@ class _SerialPool:
             yield function(task, root)
 
 
-class _ProcessPool:
-    """Tasks run by a process pool as its workers free up, in the order submitted; results as they come."""
+class _PendingPool:
+    """Tasks running elsewhere (worker processes, Ray), each result taken as it finishes; tasks may be added meanwhile."""
 
-    def __init__(self, pool: ProcessPoolExecutor) -> None:
-        self.pool = pool
-        self.pending: dict[Future, Task] = {}
+    def __init__(self) -> None:
+        self.pending: dict[Any, Task] = {}
 
-    def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
-        self.pending[self.pool.submit(function, task, root)] = task
+    def _finished(self) -> Iterable[Any]:
+        """Wait for one or more pending handles to finish, and return them."""
+        raise NotImplementedError
+
+    def _result(self, handle: Any) -> Result:
+        raise NotImplementedError
 
     def completed(self) -> Iterator[Result]:
         """Each task's result as it finishes, until none is left (tasks submitted meanwhile included)."""
         while self.pending:
-            done, _ = wait(list(self.pending), return_when=FIRST_COMPLETED)
-            for future in done:
-                task = self.pending.pop(future)
+            for handle in self._finished():
+                task = self.pending.pop(handle)
                 try:
-                    yield future.result()
+                    yield self._result(handle)
                 except Exception as error:  # the worker died (a task's own errors come back as outcomes)
                     yield _lost(task, error)
 
 
-class _RayPool:
-    """Tasks run as Ray tasks of one CPU each; results as they come."""
+class _ProcessPool(_PendingPool):
+    """Tasks run by a process pool as its workers free up, in the order submitted."""
+
+    def __init__(self, pool: ProcessPoolExecutor) -> None:
+        super().__init__()
+        self.pool = pool
+
+    def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
+        self.pending[self.pool.submit(function, task, root)] = task
+
+    def _finished(self) -> Iterable[Future]:
+        return wait(list(self.pending), return_when=FIRST_COMPLETED).done
+
+    def _result(self, handle: Future) -> Result:
+        return handle.result()
+
+
+class _RayPool(_PendingPool):
+    """Tasks run as Ray tasks of one CPU each."""
 
     def __init__(self) -> None:
-        self.pending: dict[Any, Task] = {}
+        super().__init__()
         self.remotes: dict[Callable[[Any, str], Result], Any] = {}
 
     def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
@@ -149,17 +168,16 @@ class _RayPool:
         remote = self.remotes.setdefault(function, ray.remote(num_cpus=1)(function))
         self.pending[remote.remote(task, root)] = task
 
-    def completed(self) -> Iterator[Result]:
-        """Each task's result as it finishes, until none is left (tasks submitted meanwhile included)."""
+    def _finished(self) -> Iterable[Any]:
         import ray
 
-        while self.pending:
-            (ready,), _ = ray.wait(list(self.pending), num_returns=1)
-            task = self.pending.pop(ready)
-            try:
-                yield ray.get(ready)
-            except Exception as error:  # the worker died (a task's own errors come back as outcomes)
-                yield _lost(task, error)
+        ready, _ = ray.wait(list(self.pending), num_returns=1)
+        return ready
+
+    def _result(self, handle: Any) -> Result:
+        import ray
+
+        return ray.get(handle)
 
 
 Pool = _SerialPool | _ProcessPool | _RayPool
@@ -303,28 +321,26 @@ def run_sweep(
         unsettled = {dataset.dataset_id for dataset in pending_datasets}
         failed: set[str] = set()
         fleet_runs = [run for run in pending_runs if engine == "fleet" and fleet_supports(run)]
-        waiting: list[tuple[RunConfig, ...]] = [group.runs for group in group_runs(fleet_runs)]
-        waiting += [(run,) for run in pending_runs if run not in fleet_runs]
+        # (runs, whether they train as a fleet), each entry submitted once all its datasets are settled
+        waiting: list[tuple[tuple[RunConfig, ...], bool]] = [(group.runs, True) for group in group_runs(fleet_runs)]
+        waiting += [((run,), False) for run in pending_runs if run not in fleet_runs]
 
         def release() -> None:
             """Submit the waiting fleets and runs whose datasets are all settled (those of failed ones fail)."""
-            ready = [runs for runs in waiting if not any(needs(run, unsettled) for run in runs)]
-            waiting[:] = [runs for runs in waiting if runs not in ready]
-            runnable = []
-            for runs in ready:
-                for run in runs:
-                    if needs(run, failed):
-                        assert run.dataset is not None
-                        record([Outcome("run", run.run_id, "failed", error=f"its dataset {run.dataset.dataset_id} failed")])
-                    else:
-                        runnable.append(run)
-            released = [run for run in runnable if run in fleet_runs]
+            ready, still = [], []
+            for entry in waiting:
+                (still if any(needs(run, unsettled) for run in entry[0]) else ready).append(entry)
+            waiting[:] = still
+            for run in (run for runs, _ in ready for run in runs if needs(run, failed)):
+                assert run.dataset is not None
+                record([Outcome("run", run.run_id, "failed", error=f"its dataset {run.dataset.dataset_id} failed")])
             # the fleets first: the largest tasks, so that the single runs fill the workers' gaps after them
-            for group in group_runs(released):
+            fleets = [run for runs, fleet in ready if fleet for run in runs if not needs(run, failed)]
+            for group in group_runs(fleets):
                 pool.submit(execute_fleet, group, root)
-            for run in runnable:
-                if run not in released:
-                    pool.submit(execute_run, run, root)
+            for runs, fleet in ready:
+                if not fleet and not needs(runs[0], failed):
+                    pool.submit(execute_run, runs[0], root)
 
         release()  # the runs that need no dataset to be collected
         for item in pool.completed():

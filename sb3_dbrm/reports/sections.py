@@ -56,6 +56,11 @@ class Section:
     progress: str | None = None
 
 
+def steps_text(value: int) -> str:
+    """A count as the report writes it, thousands apart: ``1 875 000``."""
+    return f"{value:,}".replace(",", " ")
+
+
 def run_key(frame: pd.DataFrame) -> list[str]:
     """
     The columns of :data:`RUN_KEY` that ``frame`` has (a frame of one sweep may lack ``sweep``).

@@ -8,7 +8,15 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
-from sb3_dbrm.reports.sections import BREAKDOWN, MARGINS, TITLES, Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import (
+    BREAKDOWN,
+    MARGINS,
+    TITLES,
+    Section,
+    diagnostics_table,
+    final_rows,
+    steps_text,
+)
 from sb3_dbrm.reports.stats import mean_ci
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
@@ -181,20 +189,16 @@ def pnorm_scope(n_updates: int, n_runs: int, n_long: int) -> str:
     if n_updates == THESIS_PNORM_UPDATES:
         length = "the length of the thesis's Fig. B.1 (p = 2, 6 and 10)"
     else:
-        length = f"where the thesis's Fig. B.1 (p = 2, 6 and 10) is {_steps(THESIS_PNORM_UPDATES)} long"
+        length = f"where the thesis's Fig. B.1 (p = 2, 6 and 10) is {steps_text(THESIS_PNORM_UPDATES)} long"
     return (
-        f"These {n_runs} runs are {_steps(n_updates)} gradient steps long, {length}. Its Fig. 4.5 trains p = 10 on to "
-        f"{_steps(THESIS_LONG_UPDATES)} steps on the same buffer: {n_long} more runs of {_steps(THESIS_LONG_UPDATES)} "
+        f"These {n_runs} runs are {steps_text(n_updates)} gradient steps long, {length}. Its Fig. 4.5 trains p = 10 on to "
+        f"{steps_text(THESIS_LONG_UPDATES)} steps on the same buffer: {n_long} more runs of {steps_text(THESIS_LONG_UPDATES)} "
         f"steps here, {extra / 1e6:.0f}M gradient steps, more than all {n_runs} runs of this figure "
         f"({n_runs * n_updates / 1e6:.0f}M), which this 2-core machine cannot give in the sittings it has. So the "
         "claim below is decided at the end of these runs, not at Fig. 4.5's 10M, where the thesis reports p = 10 "
         'learning non-trivial policies on Acrobot (at 2.5M it saw p = 10 "performing better" there): a "not '
         'reproduced" here would not contradict the 10M result.'
     )
-
-
-def _steps(value: int) -> str:
-    return f"{value:,}".replace(",", " ")
 
 
 def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
