@@ -1,7 +1,7 @@
 """Plot the CSVs of ``benchmarks/returns.py``: final return and successful episodes per variant, one point per seed.
 
     python benchmarks/plot_returns.py benchmarks/results/returns.csv benchmarks/results/factors.csv \
-        --out docs/figures/factors.png
+        --out benchmarks/results/factors.png
 """
 
 import argparse
@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("csv", nargs="+", type=Path)
     parser.add_argument("--envs", nargs="+", default=["Acrobot-v1", "MountainCar-v0"])
-    parser.add_argument("--out", type=Path, default=Path("docs/figures/factors.png"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/factors.png"))
     args = parser.parse_args(argv)
 
     frame = pd.concat([pd.read_csv(path) for path in args.csv], ignore_index=True)
