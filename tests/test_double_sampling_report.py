@@ -88,6 +88,7 @@ def test_a_tiny_real_noise_sweep_end_to_end(tmp_path, monkeypatch, capsys):
     tiny.update({f"hyperparams.{algo}.learning_starts": 100 for algo in ("dqn", "dbrm", "dsbrm")})
     profile = {"noise": tiny, "noise_envs": {**tiny, "grid.env": ["CartPole-v1"]}}
     monkeypatch.setitem(reproduce.PROFILES, "tiny", profile)
+    monkeypatch.setitem(reproduce.PROFILE_BIAS_STATES, "tiny", 10)
     assert reproduce.main(["noise", "--profile", "tiny", "--out", str(tmp_path), "--workers", "1"]) == 0
     out = capsys.readouterr().out
     assert MAIN in out and SUPPORT in out

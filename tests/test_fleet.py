@@ -18,10 +18,13 @@ from sb3_dbrm import DBRM, DoubleDQN, PNormDBRM
 from sb3_dbrm.common.evaluation import VectorizedEvaluator
 from sb3_dbrm.common.heads import BASELINES_Q_HEAD
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
+from sb3_dbrm.experiments.speed import random_dataset
 from sb3_dbrm.fleet.buffers import FleetBatch
+from sb3_dbrm.fleet.collect import collect_datasets
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
 from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, Fleet, make_member_env
 from sb3_dbrm.fleet.networks import clip_member_grad_norms
+from sb3_dbrm.fleet.progress import Progress, read_progress
 from sb3_dbrm.offline import TransitionDataset
 
 DEEPQ_HEAD = dict(net_arch=[64, 64], activation_fn=th.nn.Tanh, **BASELINES_Q_HEAD)
@@ -380,6 +383,38 @@ def test_killed_fleet_resumes_bit_identical(tmp_path: Path) -> None:
     straight, again = np.load(tmp_path / "straight.npz"), np.load(tmp_path / "resumed.npz")
     for key in ("params", "returns", "loss"):
         np.testing.assert_array_equal(straight[key], again[key])
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("mode", ["online", "offline"])
+def test_each_checkpoint_records_its_progress_beside_it(mode: str, tmp_path: Path) -> None:
+    """What a plan reads of a fleet started before (``progress.json``) is what its checkpoint holds."""
+    fleet = Fleet("dbrm", "CartPole-v1", seeds=[0, 1], device="cpu", learning_starts=100)
+    seen: list[tuple[int, Progress | None]] = []
+    save = fleet.save_checkpoint
+
+    def save_then_die(folder: Path) -> Path:
+        path = save(folder)
+        seen.append((th.load(path, weights_only=False)["num_timesteps"], read_progress(folder)))
+        if len(seen) == 2:
+            raise _Killed
+        return path
+
+    fleet.save_checkpoint = save_then_die  # type: ignore[method-assign]
+    with pytest.raises(_Killed):
+        if mode == "online":
+            fleet.learn(300, checkpoint_dir=tmp_path, checkpoint_interval=100)
+        else:
+            fleet.learn_offline(random_dataset("CartPole-v1", 500), 300, checkpoint_dir=tmp_path, checkpoint_interval=100)
+    assert seen == [(100, Progress(mode, 100, 300)), (200, Progress(mode, 200, 300))]
+    acting = tmp_path / "acting"
+    collector = Fleet("dqn", "CartPole-v1", seeds=[0, 1], device="cpu")
+    collect_datasets(collector, 200, checkpoint_dir=acting, checkpoint_interval=100)
+    assert read_progress(acting) == Progress("acting", 200, 200)
+    assert read_progress(tmp_path / "nowhere") is None
 
 
 def test_checkpoint_of_another_fleet_is_refused(tmp_path: Path) -> None:

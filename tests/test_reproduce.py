@@ -245,15 +245,21 @@ def test_smoke_profile_end_to_end(tmp_path):
 
 
 @pytest.mark.slow
-def test_smoke_profile_on_the_sb3_engine(tmp_path):
-    # the default engine is the fleet (test_smoke_profile_end_to_end); --engine sb3 trains one model per run
-    assert main(["drift", "--profile", "smoke", "--out", str(tmp_path), "--workers", "1", "--engine", "sb3"]) == 0
+def test_smoke_profile_on_the_sb3_engine(tmp_path, monkeypatch):
+    # the default engine is the fleet (test_smoke_profile_end_to_end); --engine sb3 trains one model per run and
+    # collects one dataset per model: the off-policy experiment, with the on-policy runs it is compared with, on
+    # CartPole (the drift analysis and the other envs are the fleet test's)
+    smoke = PROFILES["smoke"]
+    one_env = {name: {**smoke[name], "grid.env": ["CartPole-v1"]} for name in ("onpolicy", "offline")}
+    monkeypatch.setitem(PROFILES, "smoke_cartpole", one_env)
+    assert main(["offline", "--profile", "smoke_cartpole", "--out", str(tmp_path), "--workers", "1", "--engine", "sb3"]) == 0
     assert "--engine sb3" in (tmp_path / "REPORT.md").read_text()
     results = pd.read_csv(tmp_path / "results.csv")
     assert set(results["sweep"]) == {"onpolicy", "offline"} and set(results["seed"]) == {0, 1}
-    folders = [tmp_path / "runs" / sweep for sweep in ("onpolicy", "offline")]
+    folders = [tmp_path / "runs" / name for name in ("onpolicy", "offline", "datasets")]
     markers = [json.loads(path.read_text()) for folder in folders for path in folder.glob("*/done.json")]
-    assert len(markers) == len(results[["sweep", "run_id"]].drop_duplicates())
+    n_datasets = len(list((tmp_path / "runs" / "datasets").glob("*/done.json")))
+    assert n_datasets == 2 and len(markers) == len(results[["sweep", "run_id"]].drop_duplicates()) + n_datasets
     assert not any("engine" in marker for marker in markers)
 
 

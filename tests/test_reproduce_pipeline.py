@@ -385,3 +385,51 @@ def test_the_pnorm_section_says_what_it_covers_of_the_thesis_before_and_after_it
     section = Reproduction(tmp_path, "smoke", workers=1, train=False).section("pnorm")
     assert section.progress == "0 of 6 runs done"
     assert "6 runs are 300 gradient steps long" in section.markdown and "2 more runs of 10 000 000" in section.markdown
+
+
+def test_the_plan_counts_what_the_fleets_checkpoints_hold(tmp_path):
+    from sb3_dbrm.experiments.fleet_datasets import group_datasets
+    from sb3_dbrm.experiments.fleet_runs import group_runs
+    from sb3_dbrm.experiments.reproduce import plan_sweep
+    from sb3_dbrm.fleet.progress import write_progress
+
+    spec, root = profile_spec("offline", "smoke"), tmp_path / "runs"
+    fresh = plan_sweep("offline", spec, root, 2, "fleet")
+    # CartPole's 2 collectors halfway through their 300 learning steps, and one fleet of 2 runs a third of the way
+    collection = group_datasets(spec.datasets, spec.name)[0]
+    runs = group_runs(spec.runs)[0]
+    assert collection.datasets[0].n_steps == 300 and runs.runs[0].n_timesteps == 300 and len(runs.runs) == 2
+    for group, phase, done, total in ((collection, "online", 150, 300), (runs, "offline", 100, 300)):
+        group.checkpoint_dir(root).mkdir(parents=True)
+        write_progress(group.checkpoint_dir(root), phase, done, total)
+    resumed = plan_sweep("offline", spec, root, 2, "fleet")
+    assert resumed.resumed == 2
+    assert resumed.agent_steps == fresh.agent_steps - 2 * 150
+    # the collectors update from learning_starts on, every step
+    learning_starts = collection.datasets[0].hyperparams["learning_starts"]
+    assert 0 < learning_starts < 150
+    assert resumed.gradient_steps == fresh.gradient_steps - 2 * (150 - learning_starts) - 2 * 100
+    assert resumed.seconds < fresh.seconds
+    assert "2 fleets resume from their checkpoints" in plan_text([resumed], ["offline"], 2, "fleet")
+    # a checkpoint of another length (another collection or run, which the fleet refuses to resume) counts nothing
+    write_progress(collection.checkpoint_dir(root), "online", 150, 1_000)
+    write_progress(runs.checkpoint_dir(root), "offline", 100, 1_000)
+    assert plan_sweep("offline", spec, root, 2, "fleet") == fresh
+
+
+def test_the_plan_of_a_collection_in_its_acting_phase_counts_its_learning_done(tmp_path):
+    from sb3_dbrm.experiments.fleet_datasets import group_datasets
+    from sb3_dbrm.experiments.reproduce import online_updates, plan_sweep
+    from sb3_dbrm.fleet.progress import write_progress
+
+    spec, root = profile_spec("pnorm", "smoke"), tmp_path / "runs"
+    (group,) = group_datasets(spec.datasets, spec.name)
+    first, k = group.datasets[0], len(group.datasets)
+    assert first.policy == "trained" and k == 2
+    fresh = plan_sweep("pnorm", spec, root, 2, "fleet")  # no source: its collectors learn, then act
+    group.checkpoint_dir(root).mkdir(parents=True)
+    write_progress(group.checkpoint_dir(root), "acting", 120, first.n_steps)
+    acting = plan_sweep("pnorm", spec, root, 2, "fleet")
+    assert acting.agent_steps == fresh.agent_steps - k * (first.train_timesteps + 120)
+    assert acting.gradient_steps == fresh.gradient_steps - k * online_updates(first, first.train_timesteps)
+    assert acting.seconds < fresh.seconds and acting.resumed == 1

@@ -87,6 +87,10 @@ class DatasetGroup:
         text = json.dumps(sorted(dataset.dataset_id for dataset in self.datasets))
         return f"datasets_{self.datasets[0].algo}_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
 
+    def checkpoint_dir(self, root: str | os.PathLike) -> Path:
+        """The folder of the fleet's checkpoint (and records) under the output root."""
+        return Path(root) / self.sweep / FLEETS_FOLDER / self.group_id
+
 
 def fleet_collects(dataset: DatasetConfig) -> bool:
     """Whether the fleet engine can collect this dataset (otherwise the sweep collects it with one SB3 model)."""
@@ -179,7 +183,7 @@ def execute_dataset_fleet(group: DatasetGroup, root: str) -> list[Outcome]:
 
 def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]:
     folders = [dataset_folder(root, dataset) for dataset in group.datasets]
-    checkpoint_dir = Path(root) / group.sweep / FLEETS_FOLDER / group.group_id
+    checkpoint_dir = group.checkpoint_dir(root)
     if not (checkpoint_dir / CHECKPOINT_FILE).exists():
         for folder, dataset in zip(folders, group.datasets, strict=True):
             wipe(folder)  # what a killed attempt left

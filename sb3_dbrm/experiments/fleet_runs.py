@@ -73,6 +73,10 @@ class FleetGroup:
         text = json.dumps(sorted(run.run_id for run in self.runs))
         return f"{self.runs[0].algo}_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
 
+    def checkpoint_dir(self, root: str | os.PathLike) -> Path:
+        """The folder of the fleet's checkpoint under the output root."""
+        return Path(root) / self.runs[0].sweep / FLEETS_FOLDER / self.group_id
+
 
 def fleet_supports(run: RunConfig) -> bool:
     """Whether the fleet engine can train this run (otherwise the sweep trains it as one SB3 model)."""
@@ -185,7 +189,7 @@ def with_held_folders(
 
 def _execute_held(group: FleetGroup, root: str, start: float) -> list[Outcome]:
     folders = [run_folder(root, run) for run in group.runs]
-    checkpoint_dir = Path(root) / group.runs[0].sweep / FLEETS_FOLDER / group.group_id
+    checkpoint_dir = group.checkpoint_dir(root)
     if not (checkpoint_dir / CHECKPOINT_FILE).exists():
         for folder, run in zip(folders, group.runs, strict=True):
             wipe(folder)  # what a killed attempt left

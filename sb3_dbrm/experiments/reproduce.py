@@ -10,11 +10,9 @@ done" instead of verdicts.
 """
 
 import argparse
-import concurrent.futures
 import functools
 import inspect
 import json
-import multiprocessing
 import os
 import sys
 import time
@@ -37,6 +35,7 @@ from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
 from sb3_dbrm.experiments.fleet_datasets import fleet_collects, fleet_source, group_datasets, learned_source
 from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
+from sb3_dbrm.experiments.pool import process_pool
 from sb3_dbrm.experiments.record import KEY, Record, same_evaluations, write_record
 from sb3_dbrm.experiments.results import collect_results
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, run_folder
@@ -44,6 +43,7 @@ from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, Spec
 from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed, measure_speed
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
 from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
+from sb3_dbrm.fleet.progress import read_progress
 from sb3_dbrm.reports.sections import steps_text
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
 
@@ -86,6 +86,8 @@ def experiment_sweeps(experiment: str) -> list[str]:
 CHAIN_UPDATES = 60  # full-batch updates of the chain MDP's tables (thesis Fig. 4.4)
 DRIFT_ENV, DRIFT_RESTARTS, DRIFT_HORIZON = "Acrobot-v1", 20, 200  # thesis Fig. B.2: trajectories cut at 200 steps
 BIAS_STATES = 100  # states per final model at which the determinism check measures the bias term
+# the smoke profile tests the pipeline, not the bias term's precision: fewer states
+PROFILE_BIAS_STATES = {"smoke": 10}
 BIAS_SAVE_EVERY = 20  # bias terms measured between two writes of bias_terms.csv
 
 QUICK_SEEDS = [0, 1, 2]
@@ -351,6 +353,8 @@ class SweepPlan:
     :param n_datasets: datasets to collect
     :param seconds: the expected wall time at the measured rates
     :param fleet_datasets: ids of the datasets it collects on the fleet engine
+    :param resumed: fleets (collections and trainings) that resume from a checkpoint: the steps and time are what is
+        left of them
     """
 
     experiment: str
@@ -362,6 +366,7 @@ class SweepPlan:
     n_datasets: int
     seconds: float
     fleet_datasets: tuple[str, ...] = ()
+    resumed: int = 0
 
 
 def plan_sweep(
@@ -417,27 +422,51 @@ def plan_sweep(
             return 0
         return dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
 
+    # what the fleets' checkpoints hold: a collection or a fleet started before resumes there
+    learned: dict[str, int] = {}
+    acted: dict[str, int] = {}
+    resumed = 0
+    for group in groups:
+        progress, first = read_progress(group.checkpoint_dir(root)), group.datasets[0]
+        acting = progress is not None and progress.phase == "acting"
+        if progress is None or progress.total != (first.n_steps if acting else learning_steps(first)):
+            continue  # none, or another collection's (which the fleet refuses to resume)
+        resumed += 1
+        for dataset in group.datasets:
+            learning = learning_steps(dataset)
+            learned[dataset.dataset_id] = learning if acting else min(progress.done, learning)
+            acted[dataset.dataset_id] = min(progress.done, dataset.n_steps) if acting else 0
     for dataset in datasets:
         learning = learning_steps(dataset)
         steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
-        agent_steps += steps
-        gradient_steps += online_updates(dataset, learning)
+        done_learning = learned.get(dataset.dataset_id, 0)
+        agent_steps += steps - done_learning - acted.get(dataset.dataset_id, 0)
+        gradient_steps += online_updates(dataset, learning) - online_updates(dataset, done_learning)
         if dataset not in by_fleet:
             collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
     for group in groups:
         first, k = group.datasets[0], len(group.datasets)
-        learning = learning_steps(first)
-        acting = 0 if first.policy == "learning" else first.n_steps
+        learning = learning_steps(first) - learned.get(first.dataset_id, 0)
+        acting = 0 if first.policy == "learning" else first.n_steps - acted.get(first.dataset_id, 0)
         collecting.append(k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE)
-    for run in pending:
-        online = run.mode == "online"
-        agent_steps += run.n_timesteps if online else 0
-        gradient_steps += online_updates(run, run.n_timesteps) if online else run.n_timesteps
     fleets = [run for run in pending if engine == "fleet" and fleet_supports(run)]
+    run_groups = group_runs(fleets)
+    trained: dict[str, int] = {}
+    for run_group in run_groups:
+        progress = read_progress(run_group.checkpoint_dir(root))
+        if progress is not None and progress.total == run_group.runs[0].n_timesteps:
+            resumed += 1
+            trained.update((run.run_id, min(progress.done, run.n_timesteps)) for run in run_group.runs)
+    for run in pending:
+        online, done = run.mode == "online", trained.get(run.run_id, 0)
+        agent_steps += run.n_timesteps - done if online else 0
+        left = online_updates(run, run.n_timesteps) - online_updates(run, done) if online else run.n_timesteps - done
+        gradient_steps += left
     fleet_seconds = []
-    for group in group_runs(fleets):
-        rates = FLEET_ONLINE_RATE if group.runs[0].mode == "online" else FLEET_OFFLINE_RATE
-        fleet_seconds.append(sum(run.n_timesteps for run in group.runs) / fleet_rate(rates, len(group.runs)))
+    for run_group in run_groups:
+        rates = FLEET_ONLINE_RATE if run_group.runs[0].mode == "online" else FLEET_OFFLINE_RATE
+        left = sum(run.n_timesteps - trained.get(run.run_id, 0) for run in run_group.runs)
+        fleet_seconds.append(left / fleet_rate(rates, len(run_group.runs)))
     single_seconds = [
         run.n_timesteps / (SB3_ONLINE_RATE if run.mode == "online" else SB3_OFFLINE_RATE)[run.algo]
         for run in pending
@@ -452,7 +481,7 @@ def plan_sweep(
     n_done = len(spec.runs) - len(pending)
     fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
     return SweepPlan(
-        experiment, spec.name, len(spec.runs), n_done, agent_steps, gradient_steps, len(datasets), seconds, fleet_ids
+        experiment, spec.name, len(spec.runs), n_done, agent_steps, gradient_steps, len(datasets), seconds, fleet_ids, resumed
     )
 
 
@@ -541,6 +570,12 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
             f" included (a DBRM fleet of {SPEED_MEMBERS} made {speed.rate:,.0f} updates/s just now against"
             f" {speed.reference:,.0f} then); evaluations not counted."
         )
+    resumed = sum(p.resumed for p in plans)
+    if resumed:
+        rates += (
+            f"\n{resumed} fleet{' resumes' if resumed == 1 else 's resume'} from {'its' if resumed == 1 else 'their'}"
+            " checkpoints: their steps and times are what is left of them."
+        )
     lines = [
         f"Planned compute ({engine} engine, {parallel} task{'s' if parallel > 1 else ''} at a time): an estimate, at the"
         " rates measured on a 2-core machine",
@@ -582,14 +617,16 @@ def settings_text(specs: Iterable[SweepSpec]) -> str:
     )
 
 
-def _measure_bias(task: tuple[str, str, str, float, int]) -> dict[str, float]:
-    """The bias term and ε_dtmn of one saved model (``(model path, algo, env, noise level, seed)``), in a worker."""
+def _measure_bias(task: tuple[str, str, str, float, int, int]) -> dict[str, float]:
+    """
+    The bias term and ε_dtmn of one saved model (``(model path, algo, env, noise level, seed, states)``), in a worker.
+    """
     from sb3_dbrm.reports.double_sampling import measure_bias
 
-    path, algo, env, noise_level, seed = task
+    path, algo, env, noise_level, seed, n_states = task
     th.set_num_threads(1)
     model = ALGORITHMS[algo].load(path, device="cpu")
-    return measure_bias(model, env, noise_level, seed=seed, n_states=BIAS_STATES)
+    return measure_bias(model, env, noise_level, seed=seed, n_states=n_states)
 
 
 def _seconds(folder: Path) -> float:
@@ -924,15 +961,15 @@ class Reproduction:
         for sweep, group in todo.groupby("sweep"):
             if not self.with_models(names[sweep], set(group["run_id"])):
                 return None
+        n_states = PROFILE_BIAS_STATES.get(self.profile, BIAS_STATES)
         tasks = [
-            (str(self.root / run.sweep / run.run_id / "model.zip"), run.algo, run.env, float(run.noise_level), int(run.seed))
-            for run in todo.itertuples()
+            (str(self.root / r.sweep / r.run_id / "model.zip"), r.algo, r.env, float(r.noise_level), int(r.seed), n_states)
+            for r in todo.itertuples()
         ]
         keys = list(zip(todo["sweep"], todo["run_id"], strict=True))
         rows: list[dict[str, Any]] = []
         workers = max(1, min(self.workers, len(tasks), os.cpu_count() or 1))
-        context = multiprocessing.get_context("spawn")  # a clean interpreter per worker (no forked torch threads)
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) if tasks else nullcontext() as pool:
+        with process_pool(workers) if tasks else nullcontext() as pool:
             for (sweep, run_id), bias in zip(keys, pool.map(_measure_bias, tasks) if tasks else [], strict=True):
                 rows.append({"sweep": sweep, "run_id": run_id, **bias})
                 if len(rows) % BIAS_SAVE_EVERY == 0:  # what is measured outlasts this invocation
@@ -942,7 +979,7 @@ class Reproduction:
         clones = inspect.signature(check).parameters["n_repeats"].default  # measure_bias keeps check's default
         self.descriptions["bias"] = (
             f"bias term of {len(runs)} final models ({len(recorded)} from bias_terms.csv),"
-            f" {BIAS_STATES} states x {clones} clones each"
+            f" {n_states} states x {clones} clones each"
         )
         measured = pd.DataFrame(rows, columns=[*KEY, "bias_term", "epsilon_dtmn"])
         self.bias = pd.concat([frame for frame in (recorded, measured) if not frame.empty], ignore_index=True)

@@ -10,7 +10,6 @@ collected, while others are still being collected. See ``docs/experiments.md``.
 
 import argparse
 import json
-import multiprocessing
 import os
 import sys
 from collections import deque
@@ -24,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.experiments.fleet_datasets import DatasetGroup, execute_dataset_fleet, fleet_collects, group_datasets
 from sb3_dbrm.experiments.fleet_runs import FleetGroup, execute_fleet, fleet_supports, group_runs
+from sb3_dbrm.experiments.pool import process_pool
 from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, execute_dataset, execute_run, run_folder
 from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig, SpecError, SweepSpec, load_spec
@@ -203,8 +203,7 @@ def _executor(executor: str, workers: int, address: str | None) -> Iterator[Pool
     elif workers == 1:
         yield _SerialPool()
     else:
-        # spawn: workers start clean, without the parent's torch threads; one pool for every task
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with process_pool(workers) as pool:  # one pool for every task
             yield _ProcessPool(pool)
 
 

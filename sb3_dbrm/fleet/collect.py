@@ -31,6 +31,7 @@ from gymnasium import spaces
 
 from sb3_dbrm.fleet.envs import make_fleet_env
 from sb3_dbrm.fleet.fleet import Fleet
+from sb3_dbrm.fleet.progress import atomic_write, write_progress
 from sb3_dbrm.offline.dataset import TransitionDataset
 
 RECORDS_FOLDER = "records"
@@ -73,7 +74,7 @@ class _Records:
             for name, (shape, dtype) in fields.items()
         }
         self.flush()
-        _atomic_write(manifest, json.dumps(describe, sort_keys=True).encode())
+        atomic_write(manifest, json.dumps(describe, sort_keys=True).encode())
 
     @staticmethod
     def _reopen(folder: Path, fields: dict) -> dict[str, np.ndarray]:
@@ -292,6 +293,7 @@ def _act(
                     "rngs": [rng.bit_generator.state for rng in rngs],
                 }
                 _atomic_save(state, checkpoint)
+                write_progress(checkpoint.parent, "acting", step, n_steps)
             if bar is not None:
                 bar.update(1)
     finally:
@@ -307,19 +309,7 @@ def _read(path: Path) -> Any:
         return None
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _atomic_save(state: dict[str, Any], path: Path) -> None:
     buffer = io.BytesIO()
     th.save(state, buffer)
-    _atomic_write(path, buffer.getvalue())
+    atomic_write(path, buffer.getvalue())

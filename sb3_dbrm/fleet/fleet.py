@@ -43,6 +43,7 @@ from sb3_dbrm.fleet.envs import ActionNoise, BatchedFleetEnv, make_fleet_env
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
 from sb3_dbrm.fleet.logs import MemberLogs
 from sb3_dbrm.fleet.networks import StackedAdam, StackedHead, StackedQNetwork, clip_member_grad_norms, member_linears
+from sb3_dbrm.fleet.progress import write_progress
 from sb3_dbrm.offline.dataset import TransitionDataset
 from sb3_dbrm.pnorm_dbrm import PNormDBRM
 from sb3_dbrm.wrappers import RandomActionWrapper
@@ -880,6 +881,7 @@ class Fleet:
         finally:
             if tmp.exists():
                 tmp.unlink()
+        write_progress(folder, self.mode, self.num_timesteps, self._total)  # what a plan reads, without the buffers
         return path
 
     @property
