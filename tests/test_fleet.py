@@ -17,8 +17,10 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from sb3_dbrm import DBRM, DoubleDQN, PNormDBRM
 from sb3_dbrm.common.evaluation import VectorizedEvaluator
 from sb3_dbrm.common.heads import BASELINES_Q_HEAD
+from sb3_dbrm.common.losses import huber_loss, squared_loss
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.experiments.speed import random_dataset
+from sb3_dbrm.fleet.backprop import huber_loss_and_grad, squared_loss_and_grad
 from sb3_dbrm.fleet.buffers import FleetBatch
 from sb3_dbrm.fleet.collect import collect_datasets
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
@@ -177,6 +179,20 @@ def test_hand_written_gradient_equals_autograds(case: str, activation: str) -> N
         by_autograd.update(batch)
         for mine, theirs in zip(by_hand.q_net.stacked_parameters(), by_autograd.q_net.stacked_parameters(), strict=True):
             th.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("batch_size", [32, 7])
+def test_closed_form_loss_gradients_are_autograds_bit_for_bit(batch_size: int) -> None:
+    """The fleet's d loss / d δ for the squared and Huber losses, without autograd: the same bits."""
+    delta = 3 * th.randn(4, batch_size, generator=th.Generator().manual_seed(0))
+    delta[0, :2] = th.tensor([1.0, -1.0])  # Huber's kinks
+    for loss, closed_form in ((squared_loss, squared_loss_and_grad), (huber_loss, huber_loss_and_grad)):
+        leaf = delta.clone().requires_grad_()
+        losses = loss(leaf)
+        (grad,) = th.autograd.grad(losses.sum(), leaf)
+        mine, my_grad = closed_form(delta)
+        assert th.equal(mine, losses.detach()) and th.equal(my_grad, grad)
+        assert (delta.abs() > 1).any() and (delta.abs() < 1).any()
 
 
 def test_unsupported_activation_falls_back_to_autograd() -> None:

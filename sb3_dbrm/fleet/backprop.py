@@ -6,13 +6,15 @@ per-operation overhead, not arithmetic: autograd allocates every activation and 
 kernel must zero), records a graph, and runs the activation's backward out of place. Here the forward pass
 keeps each layer's activations in buffers allocated once, the backward pass writes each weight's and bias's
 gradient straight into its ``.grad`` and runs the activation's backward in place, and the Q-head's gradient
-comes from the caller (the loss is differentiated by autograd on the small (K, batch) tensor of residuals).
+comes from the caller (the loss differentiated in closed form, :func:`squared_loss_and_grad` and
+:func:`huber_loss_and_grad`, or by autograd on the small (K, batch) tensor of residuals for the p-norms).
 ``tests/test_fleet.py`` holds it against autograd.
 """
 
 import torch as th
 from torch import nn
 
+from sb3_dbrm.common.losses import huber_loss, squared_loss
 from sb3_dbrm.fleet.networks import StackedQNetwork
 
 # activations whose backward can be computed in place from their output
@@ -108,3 +110,28 @@ class StackedBackprop:
             else:
                 th.ops.aten.threshold_backward.grad_input(upstream, layer_input, 0.0, grad_input=upstream)
             grad = upstream
+
+
+def squared_loss_and_grad(delta: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    ``mean δ²`` over the batch and its gradient ``2δ/B``, bit for bit what autograd gives for
+    :func:`~sb3_dbrm.common.losses.squared_loss` (the mean's backward divides 1 by B, the square's multiplies
+    by 2δ), without recording a graph.
+
+    :param delta: residuals (K, B)
+    :return: the losses (K,) and d loss / d δ (K, B)
+    """
+    scale = th.ones(1, dtype=delta.dtype, device=delta.device) / delta.shape[-1]
+    return squared_loss(delta), scale * (2 * delta)
+
+
+def huber_loss_and_grad(delta: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Mean smooth-L1 (threshold 1) over the batch and its gradient ``clamp(δ, -1, 1)/B``, bit for bit what autograd
+    gives for :func:`~sb3_dbrm.common.losses.huber_loss`, without recording a graph.
+
+    :param delta: residuals (K, B)
+    :return: the losses (K,) and d loss / d δ (K, B)
+    """
+    scale = th.ones(1, dtype=delta.dtype, device=delta.device) / delta.shape[-1]
+    return huber_loss(delta), delta.clamp(-1.0, 1.0) * scale

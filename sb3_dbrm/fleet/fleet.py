@@ -36,7 +36,7 @@ from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.dbrm import DBRM
 from sb3_dbrm.double_dqn import DoubleDQN
 from sb3_dbrm.dsbrm import DSBRM
-from sb3_dbrm.fleet.backprop import StackedBackprop
+from sb3_dbrm.fleet.backprop import StackedBackprop, huber_loss_and_grad, squared_loss_and_grad
 from sb3_dbrm.fleet.backprop import supports as supports_backprop
 from sb3_dbrm.fleet.buffers import FleetBatch, FleetDoubleBatch, FleetReplayBuffer, MemberStreams
 from sb3_dbrm.fleet.envs import ActionNoise, BatchedFleetEnv, make_fleet_env
@@ -407,6 +407,12 @@ class Fleet:
         delta = bellman_residuals(current_q.view(k * b, 1), next_q_values.reshape(k * b, -1), flat, self.gamma, beta)
         return delta.view(k, b)
 
+    @property
+    def _squared(self) -> bool:
+        """Whether every member's objective is ``mean δ²`` (DQN's and DBRM's Huber loss aside)."""
+        p_norm = isinstance(self.p, th.Tensor) or (self.algo == "pnorm_dbrm" and self.p != 2.0)
+        return self.loss != "huber" and not p_norm
+
     def _objective(self, delta: th.Tensor) -> th.Tensor:
         """Each member's loss from its residuals δ (K, B), as its SB3 class's ``train()`` computes it."""
         if self.loss == "huber":
@@ -460,7 +466,13 @@ class Fleet:
             # mean δ'·δ'': each residual's gradient is the other's value over B
             losses = (delta * second_delta).mean(dim=1)
             grad_delta, grad_second = (second_delta / b).unsqueeze(2), (delta / b).unsqueeze(2)
-        else:
+        elif self.loss == "huber":
+            losses, grad_delta = huber_loss_and_grad(delta)
+            grad_delta = grad_delta.unsqueeze(2)
+        elif self._squared:
+            losses, grad_delta = squared_loss_and_grad(delta)
+            grad_delta = grad_delta.unsqueeze(2)
+        else:  # a p-norm: autograd on the (K, B) residuals
             leaf = delta.detach().requires_grad_()
             losses = self._objective(leaf)
             (grad_delta,) = th.autograd.grad(losses.sum(), leaf)
