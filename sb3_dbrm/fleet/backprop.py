@@ -39,6 +39,9 @@ class StackedBackprop:
             raise ValueError(f"hand-written backprop supports {SUPPORTED_ACTIVATIONS}, not {type(network.activation)}")
         self.network = network
         self.tanh = isinstance(network.activation, nn.Tanh)
+        # the parameters as plain lists: a ParameterList's indexing costs more than a small layer's product here
+        # (they are updated in place, by Adam and by load_state_dict, never replaced)
+        self._weights, self._biases = list(network.weights), list(network.biases)
         self._rows = -1
         self._inputs: th.Tensor | None = None
         self._outputs: list[th.Tensor] = []
@@ -80,7 +83,7 @@ class StackedBackprop:
         assert x is not None
         net = self.network
         last = len(net.shapes) - 1
-        for i, (weight, bias) in enumerate(zip(net.weights, net.biases, strict=True)):
+        for i, (weight, bias) in enumerate(zip(self._weights, self._biases, strict=True)):
             out = th.baddbmm(bias, x, weight, out=self._outputs[i])
             if i < last:
                 x = out.tanh_() if self.tanh else out.relu_()
@@ -98,7 +101,7 @@ class StackedBackprop:
         for i in range(len(net.shapes) - 1, -1, -1):
             layer_input = self._inputs if i == 0 else self._outputs[i - 1]
             assert layer_input is not None
-            weight, bias = net.weights[i], net.biases[i]
+            weight, bias = self._weights[i], self._biases[i]
             th.bmm(layer_input.transpose(1, 2), grad, out=weight.grad)
             th.sum(grad, dim=1, keepdim=True, out=bias.grad)
             if i == 0:
