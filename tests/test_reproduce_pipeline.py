@@ -192,17 +192,29 @@ def test_the_thesis_plan_counts_the_thesis_compute():
 def test_the_plan_is_scaled_by_the_speed_measured_now():
     from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed, measure_speed
 
-    speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS], steps=20)
+    speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS], steps=20, online_reference=FLEET_ONLINE_RATE[SPEED_MEMBERS])
     assert speed.rate > 0 and speed.factor == pytest.approx(speed.rate / FLEET_OFFLINE_RATE[SPEED_MEMBERS])
-    with pytest.raises(ValueError, match="reference"):
+    assert speed.online_rate > 0 and speed.online_factor == pytest.approx(speed.online_rate / FLEET_ONLINE_RATE[8])
+    assert Speed(1.0, 2.0).online_factor == 0.5  # not measured online: the offline factor
+    with pytest.raises(ValueError, match="`reference`"):
         measure_speed(0.0)
+    with pytest.raises(ValueError, match="`online_reference`"):
+        measure_speed(1.0, online_reference=-1.0)
     at_rates = plan(["offline"], "thesis", "nowhere", workers=2, engine="fleet")
     slow = plan(["offline"], "thesis", "nowhere", workers=2, engine="fleet", speed=0.4)
     for fast_plan, slow_plan in zip(at_rates, slow, strict=True):
         assert slow_plan.seconds == pytest.approx(fast_plan.seconds / 0.4)
         assert slow_plan.agent_steps == fast_plan.agent_steps
     text = plan_text(slow, ["offline"], 2, "fleet", Speed(2_475.0, 6_187.0))
-    assert "times 0.40, this machine's speed now" in text and "2,475 updates/s just now against 6,187 then" in text
+    assert "times 0.40 offline, this machine's speed now" in text
+    assert "2,475 updates/s offline just now against 6,187 then" in text
+    # online learning and collecting scaled by the online factor, offline training by the offline one: the
+    # off-policy comparison has both
+    both = plan(["offline"], "thesis", "nowhere", workers=2, engine="fleet", speed=1.0, online_speed=0.4)[-1]
+    assert both.sweep == at_rates[-1].sweep == slow[-1].sweep == "offline"
+    assert at_rates[-1].seconds < both.seconds < slow[-1].seconds
+    text = plan_text([both], ["offline"], 2, "fleet", Speed(6_187.0, 6_187.0, 1_805.0, 4_512.0))
+    assert "times 1.00 offline and 0.40 online (1,805 agent-steps/s learning against 4,512)" in text
     assert '"Fleet throughput"); evaluations and the load' in plan_text(at_rates, ["offline"], 2, "fleet")
 
 

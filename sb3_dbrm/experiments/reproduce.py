@@ -378,6 +378,7 @@ def plan_sweep(
     recorded: Iterable[str] = (),
     collected_before: Iterable[str] = (),
     speed: float = 1.0,
+    online_speed: float | None = None,
 ) -> SweepPlan:
     """
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
@@ -398,10 +399,12 @@ def plan_sweep(
     :param recorded: the run ids finished in the output folder's record (``results.csv``), not counted either
     :param collected_before: ids of the datasets that earlier sweeps collect on the fleet engine
     :param speed: this machine's speed now relative to the measured rates' (:class:`~sb3_dbrm.experiments.speed.Speed`'s
-        factor): the times are divided by it
+        factor): the times of offline training are divided by it
+    :param online_speed: the same for online learning and collecting (``Speed.online_factor``; ``None``: ``speed``)
     :return: the plan
     """
     recorded, before = set(recorded), set(collected_before)
+    online_speed = speed if online_speed is None else online_speed
     pending = [run for run in spec.runs if run.run_id not in recorded and not is_done(run_folder(root, run))]
     needed = {run.dataset.dataset_id: run.dataset for run in pending if run.dataset is not None}
     datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
@@ -443,12 +446,13 @@ def plan_sweep(
         agent_steps += steps - done_learning - acted.get(dataset.dataset_id, 0)
         gradient_steps += online_updates(dataset, learning) - online_updates(dataset, done_learning)
         if dataset not in by_fleet:
-            collecting.append(steps / SB3_ONLINE_RATE[dataset.algo])
+            collecting.append(steps / SB3_ONLINE_RATE[dataset.algo] / online_speed)
     for group in groups:
         first, k = group.datasets[0], len(group.datasets)
         learning = learning_steps(first) - learned.get(first.dataset_id, 0)
         acting = 0 if first.policy == "learning" else first.n_steps - acted.get(first.dataset_id, 0)
-        collecting.append(k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE)
+        group_seconds = k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE
+        collecting.append(group_seconds / online_speed)
     fleets = [run for run in pending if engine == "fleet" and fleet_supports(run)]
     run_groups = group_runs(fleets)
     trained: dict[str, int] = {}
@@ -464,11 +468,14 @@ def plan_sweep(
         gradient_steps += left
     fleet_seconds = []
     for run_group in run_groups:
-        rates = FLEET_ONLINE_RATE if run_group.runs[0].mode == "online" else FLEET_OFFLINE_RATE
+        online = run_group.runs[0].mode == "online"
+        rates = FLEET_ONLINE_RATE if online else FLEET_OFFLINE_RATE
         left = sum(run.n_timesteps - trained.get(run.run_id, 0) for run in run_group.runs)
-        fleet_seconds.append(left / fleet_rate(rates, len(run_group.runs)))
+        fleet_seconds.append(left / fleet_rate(rates, len(run_group.runs)) / (online_speed if online else speed))
     single_seconds = [
-        run.n_timesteps / (SB3_ONLINE_RATE if run.mode == "online" else SB3_OFFLINE_RATE)[run.algo]
+        run.n_timesteps / SB3_ONLINE_RATE[run.algo] / online_speed
+        if run.mode == "online"
+        else run.n_timesteps / SB3_OFFLINE_RATE[run.algo] / speed
         for run in pending
         if run not in fleets
     ]
@@ -477,7 +484,7 @@ def plan_sweep(
     # collection followed by the longest training
     tasks = [*collecting, *fleet_seconds, *single_seconds]
     chain = max(collecting, default=0.0) + max([*fleet_seconds, *single_seconds], default=0.0)
-    seconds = max(sum(tasks) / parallel, chain, max(tasks, default=0.0)) / speed
+    seconds = max(sum(tasks) / parallel, chain, max(tasks, default=0.0))
     n_done = len(spec.runs) - len(pending)
     fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
     return SweepPlan(
@@ -486,7 +493,13 @@ def plan_sweep(
 
 
 def plan(
-    experiments: list[str], profile: str, out: str | os.PathLike, workers: int, engine: str, speed: float = 1.0
+    experiments: list[str],
+    profile: str,
+    out: str | os.PathLike,
+    workers: int,
+    engine: str,
+    speed: float = 1.0,
+    online_speed: float | None = None,
 ) -> list[SweepPlan]:
     """
     What the reproduction will run: each sweep of the experiments once, under the first experiment that needs it.
@@ -496,7 +509,8 @@ def plan(
     :param out: the output folder (runs under ``out/runs``)
     :param workers: parallel tasks
     :param engine: ``fleet`` or ``sb3``
-    :param speed: this machine's speed now relative to the measured rates' (the times are divided by it)
+    :param speed: this machine's speed now relative to the measured rates' (offline training's times are divided by it)
+    :param online_speed: the same for online learning and collecting (``None``: ``speed``)
     :return: one plan per sweep, in the order they run
     """
     first: dict[str, str] = {}
@@ -508,7 +522,8 @@ def plan(
     for name, experiment in first.items():
         spec = profile_spec(name, profile)
         before = [dataset for earlier in plans for dataset in earlier.fleet_datasets]
-        plans.append(plan_sweep(experiment, spec, root, workers, engine, record.finished(spec), before, speed))
+        finished = record.finished(spec)
+        plans.append(plan_sweep(experiment, spec, root, workers, engine, finished, before, speed, online_speed))
     return plans
 
 
@@ -565,10 +580,16 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
     if speed is None:
         rates = '(README, "Fleet throughput"); evaluations and the load of other jobs not counted.'
     else:
+        online = ""
+        if speed.online_rate is not None:
+            online = (
+                f" and {speed.online_factor:.2f} online ({speed.online_rate:,.0f} agent-steps/s learning against"
+                f" {speed.online_reference:,.0f})"
+            )
         rates = (
-            f"(README, \"Fleet throughput\") times {speed.factor:.2f}, this machine's speed now, other jobs' load"
-            f" included (a DBRM fleet of {SPEED_MEMBERS} made {speed.rate:,.0f} updates/s just now against"
-            f" {speed.reference:,.0f} then); evaluations not counted."
+            f'(README, "Fleet throughput") times {speed.factor:.2f} offline{online}, this machine\'s speed now, other'
+            f" jobs' load included (a DBRM fleet of {SPEED_MEMBERS} made {speed.rate:,.0f} updates/s offline just now"
+            f" against {speed.reference:,.0f} then); evaluations not counted."
         )
     resumed = sum(p.resumed for p in plans)
     if resumed:
@@ -1133,8 +1154,9 @@ def main(argv: list[str] | None = None) -> int:
         plans = plan(experiments, args.profile, args.out, args.workers, args.engine)
         speed = None
         if not args.report_only and sum(p.seconds for p in plans) > SPEED_CHECK_ABOVE:
-            speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS])
-            plans = plan(experiments, args.profile, args.out, args.workers, args.engine, speed.factor)
+            speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS], online_reference=FLEET_ONLINE_RATE[SPEED_MEMBERS])
+            factors = (speed.factor, speed.online_factor)
+            plans = plan(experiments, args.profile, args.out, args.workers, args.engine, *factors)
         print(plan_text(plans, experiments, args.workers, args.engine, speed))
         if args.report_only:
             print("--report-only: nothing is trained; the report covers the runs done")

@@ -3,9 +3,10 @@ This machine's speed now, against the rates the planned compute was measured at.
 
 The planned compute (:mod:`sb3_dbrm.experiments.reproduce`) counts steps at rates measured once, on one day; the same
 2-core machine has run 2 to 6 times slower on other days (a shared host), and other jobs slow it further. Before a
-long reproduction, :func:`measure_speed` times what most of its work is, a fleet's DBRM update (K = 8, CartPole,
-the thesis settings, one torch thread, about two seconds), and the plan divides its times by the ratio of that
-rate to the one measured with the planned rates.
+long reproduction, :func:`measure_speed` times what its work is, a fleet's DBRM update offline and its steps
+learning online (K = 8, CartPole, the thesis settings, one torch thread, a few seconds), and the plan divides the
+times of its offline training and of its online learning and collecting by the ratio of each rate to the one
+measured with the planned rates.
 """
 
 import time
@@ -28,19 +29,30 @@ SPEED_ENV = "CartPole-v1"
 @dataclass(frozen=True)
 class Speed:
     """
-    A fleet's update rate measured now against the reference one.
+    A fleet's rates measured now against the reference ones: offline updates, and online steps (acting and learning).
 
-    :param rate: member-updates per second measured now
-    :param reference: member-updates per second of the same fleet when the planned rates were measured
+    :param rate: offline member-updates per second measured now
+    :param reference: the same fleet's offline rate when the planned rates were measured
+    :param online_rate: agent-steps per second of the same fleet learning online, measured now (``None``: not measured)
+    :param online_reference: the same fleet's online rate when the planned rates were measured
     """
 
     rate: float
     reference: float
+    online_rate: float | None = None
+    online_reference: float | None = None
 
     @property
     def factor(self) -> float:
-        """How fast this machine runs now, relative to then (0.5: twice as slow)."""
+        """How fast this machine updates offline now, relative to then (0.5: twice as slow)."""
         return self.rate / self.reference
+
+    @property
+    def online_factor(self) -> float:
+        """How fast it learns online now, relative to then (the offline factor where the online one is not measured)."""
+        if self.online_rate is None or self.online_reference is None:
+            return self.factor
+        return self.online_rate / self.online_reference
 
 
 def random_dataset(env_id: str, n: int, seed: int = 0) -> TransitionDataset:
@@ -73,18 +85,21 @@ def random_dataset(env_id: str, n: int, seed: int = 0) -> TransitionDataset:
     )
 
 
-def measure_speed(reference: float, steps: int = 300) -> Speed:
+def measure_speed(reference: float, steps: int = 300, online_reference: float | None = None) -> Speed:
     """
-    Time ``steps`` offline updates of a DBRM fleet of :data:`SPEED_MEMBERS` on random CartPole transitions.
+    Time ``steps`` offline updates of a DBRM fleet of :data:`SPEED_MEMBERS` on random CartPole transitions, and with
+    ``online_reference``, ``steps`` online steps of the same fleet learning (one update a step).
 
-    :param reference: the same fleet's rate when the planned rates were measured (member-updates per second)
-    :param steps: updates timed (after 20 of warm-up)
-    :return: the rate now, against ``reference``
+    :param reference: the same fleet's offline rate when the planned rates were measured (member-updates per second)
+    :param steps: updates timed (after 20 of warm-up), and online steps
+    :param online_reference: the same fleet's online rate then (agent-steps per second), or ``None``: offline only
+    :return: the rates now, against the references
     """
     from sb3_dbrm.fleet import Fleet
 
-    if reference <= 0:
-        raise ValueError(f"`reference` must be > 0 (got {reference})")
+    for name, value in (("reference", reference), ("online_reference", online_reference)):
+        if value is not None and value <= 0:
+            raise ValueError(f"`{name}` must be > 0 (got {value})")
     threads = th.get_num_threads()
     th.set_num_threads(1)  # as each task of a reproduction runs
     try:
@@ -95,6 +110,15 @@ def measure_speed(reference: float, steps: int = 300) -> Speed:
         fleet.learn_offline(dataset, steps, log_interval=steps)
         rate = SPEED_MEMBERS * steps / (time.perf_counter() - start)
         fleet.close()
+        online_rate = None
+        if online_reference is not None:
+            # learning from the 20th step: nearly every step timed is an env step and an update, as in the rates
+            settings = {**THESIS_HYPERPARAMS, "learning_starts": 20}
+            fleet = Fleet("dbrm", SPEED_ENV, seeds=range(SPEED_MEMBERS), device="cpu", **settings)
+            start = time.perf_counter()
+            fleet.learn(20 + steps, log_interval=20 + steps)
+            online_rate = SPEED_MEMBERS * (20 + steps) / (time.perf_counter() - start)
+            fleet.close()
     finally:
         th.set_num_threads(threads)
-    return Speed(rate, reference)
+    return Speed(rate, reference, online_rate, online_reference)
