@@ -335,6 +335,27 @@ def test_max_episode_steps_replaces_the_training_time_limit() -> None:
     assert fleet.member(0).get_env().envs[0].spec.max_episode_steps == 1_000
 
 
+def test_a_dataset_given_to_several_members_is_stored_once(tmp_path: Path) -> None:
+    """The p-norm study's fleets give each seed's dataset to 3 members (p = 2, 6, 10): one row, the same training."""
+    first, second = random_dataset("CartPole-v1", 400, seed=1), random_dataset("CartPole-v1", 300, seed=2)
+    first.save(tmp_path / "first.npz")
+    second.save(tmp_path / "second.npz")
+    copies = [first, TransitionDataset.load(tmp_path / "first.npz"), second, TransitionDataset.load(tmp_path / "second.npz")]
+    given = {
+        "objects": [first, first, second, second],
+        "paths": [tmp_path / "first.npz", str(tmp_path / "first.npz"), tmp_path / "second.npz", tmp_path / "second.npz"],
+        "copies": copies,
+    }
+    weights = {}
+    for name, datasets in given.items():
+        fleet = Fleet("pnorm_dbrm", "CartPole-v1", seeds=[0, 1], vary={"p": [2.0, 6.0]}, device="cpu")
+        fleet.learn_offline(datasets, 60, log_interval=60)
+        assert fleet.buffer.data.shape[0] == (4 if name == "copies" else 2)
+        assert fleet._member_rows.tolist() == ([0, 1, 2, 3] if name == "copies" else [0, 0, 1, 1])
+        weights[name] = fleet.q_net.flat()
+    assert th.equal(weights["objects"], weights["copies"]) and th.equal(weights["paths"], weights["copies"])
+
+
 def test_learn_offline_logs_train_offlines_names_and_syncs_the_target(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     n = 500

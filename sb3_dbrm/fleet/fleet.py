@@ -719,7 +719,8 @@ class Fleet:
         a gradient step (evaluations and logs count them); DQN's target network is updated every
         ``target_update_interval`` gradient steps; ``learning_starts`` and the exploration rate play no role.
 
-        :param datasets: one dataset shared by every member, or one per member (datasets or ``.npz`` paths)
+        :param datasets: one dataset shared by every member, or one per member (datasets or ``.npz`` paths; one given to
+            several members, the same object or path, is stored once)
         :param gradient_steps: gradient steps of each member
         :param evaluation: the thesis's evaluation protocol, or ``None``
         :param tensorboard_log: folder of the members' TensorBoard folders, or ``None``
@@ -763,7 +764,15 @@ class Fleet:
         items = list(datasets) if isinstance(datasets, (list, tuple)) else [datasets]
         if len(items) not in (1, self.n_members):
             raise ValueError(f"`datasets` must hold one dataset or one per member ({self.n_members}), got {len(items)}")
-        loaded = [item if isinstance(item, TransitionDataset) else TransitionDataset.load(item) for item in items]
+        # a dataset given to several members (the same object, or the same path) is stored once, in one row
+        keys = [id(item) if isinstance(item, TransitionDataset) else os.fspath(item) for item in items]
+        row_of: dict[Any, int] = {}
+        firsts = []  # the first member given each distinct dataset
+        for key, item in zip(keys, items, strict=True):
+            if key not in row_of:
+                row_of[key] = len(firsts)
+                firsts.append(item)
+        loaded = [item if isinstance(item, TransitionDataset) else TransitionDataset.load(item) for item in firsts]
         for dataset in loaded:
             dataset.check_spaces(self.observation_space, self.action_space)
         longest = max(len(dataset) for dataset in loaded)
@@ -776,9 +785,8 @@ class Fleet:
         buffer.row_sizes = th.tensor([len(dataset) for dataset in loaded], device=self.device)
         buffer.full = True
         self.buffer = buffer
-        self._member_rows = th.zeros(self.n_members, dtype=th.int64, device=self.device)
-        if len(loaded) > 1:
-            self._member_rows = th.arange(self.n_members, device=self.device)
+        rows = [row_of[key] for key in keys] if len(keys) > 1 else [0] * self.n_members
+        self._member_rows = th.tensor(rows, dtype=th.int64, device=self.device)
 
     # ------------------------------------------------------------------ run bookkeeping
 
