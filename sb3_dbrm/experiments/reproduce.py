@@ -16,7 +16,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from importlib import resources
@@ -33,8 +33,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.envs.chain import LEARNING_RATE as CHAIN_LEARNING_RATE
-from sb3_dbrm.experiments.fleet_datasets import fleet_collects, fleet_source, group_datasets, learned_source
-from sb3_dbrm.experiments.fleet_runs import fleet_supports, group_runs
+from sb3_dbrm.experiments.fleet_datasets import (
+    DatasetGroup,
+    fleet_collects,
+    fleet_source,
+    group_datasets,
+    learned_source,
+)
+from sb3_dbrm.experiments.fleet_runs import FleetGroup, fleet_supports, group_runs
 from sb3_dbrm.experiments.pool import process_pool
 from sb3_dbrm.experiments.record import KEY, Record, same_evaluations, write_record
 from sb3_dbrm.experiments.results import collect_results
@@ -369,6 +375,51 @@ class SweepPlan:
     resumed: int = 0
 
 
+def _collection_progress(
+    groups: list[DatasetGroup], root: str | os.PathLike, learning_steps: Callable[[DatasetConfig], int]
+) -> tuple[dict[str, int], dict[str, int], int]:
+    """
+    The steps that the collection fleets' checkpoints hold (``progress.json``).
+
+    :param groups: the collection fleets
+    :param root: the output root
+    :param learning_steps: a dataset's learning steps (0 for a collector that starts from another's)
+    :return: learning steps done and acting steps done, by dataset id, and the number of fleets that resume
+    """
+    learned: dict[str, int] = {}
+    acted: dict[str, int] = {}
+    resumed = 0
+    for group in groups:
+        progress, first = read_progress(group.checkpoint_dir(root)), group.datasets[0]
+        acting = progress is not None and progress.phase == "acting"
+        if progress is None or progress.total != (first.n_steps if acting else learning_steps(first)):
+            continue  # none, or another collection's (which the fleet refuses to resume)
+        resumed += 1
+        for dataset in group.datasets:
+            learning = learning_steps(dataset)
+            learned[dataset.dataset_id] = learning if acting else min(progress.done, learning)
+            acted[dataset.dataset_id] = min(progress.done, dataset.n_steps) if acting else 0
+    return learned, acted, resumed
+
+
+def _training_progress(run_groups: list[FleetGroup], root: str | os.PathLike) -> tuple[dict[str, int], int]:
+    """
+    The steps that the training fleets' checkpoints hold (``progress.json``).
+
+    :param run_groups: the training fleets
+    :param root: the output root
+    :return: steps done by run id, and the number of fleets that resume
+    """
+    trained: dict[str, int] = {}
+    resumed = 0
+    for group in run_groups:
+        progress = read_progress(group.checkpoint_dir(root))
+        if progress is not None and progress.total == group.runs[0].n_timesteps:
+            resumed += 1
+            trained.update((run.run_id, min(progress.done, run.n_timesteps)) for run in group.runs)
+    return trained, resumed
+
+
 def plan_sweep(
     experiment: str,
     spec: SweepSpec,
@@ -426,19 +477,7 @@ def plan_sweep(
         return dataset.n_steps if dataset.policy == "learning" else dataset.train_timesteps
 
     # what the fleets' checkpoints hold: a collection or a fleet started before resumes there
-    learned: dict[str, int] = {}
-    acted: dict[str, int] = {}
-    resumed = 0
-    for group in groups:
-        progress, first = read_progress(group.checkpoint_dir(root)), group.datasets[0]
-        acting = progress is not None and progress.phase == "acting"
-        if progress is None or progress.total != (first.n_steps if acting else learning_steps(first)):
-            continue  # none, or another collection's (which the fleet refuses to resume)
-        resumed += 1
-        for dataset in group.datasets:
-            learning = learning_steps(dataset)
-            learned[dataset.dataset_id] = learning if acting else min(progress.done, learning)
-            acted[dataset.dataset_id] = min(progress.done, dataset.n_steps) if acting else 0
+    learned, acted, resumed = _collection_progress(groups, root, learning_steps)
     for dataset in datasets:
         learning = learning_steps(dataset)
         steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
@@ -455,12 +494,8 @@ def plan_sweep(
         collecting.append(group_seconds / online_speed)
     fleets = [run for run in pending if engine == "fleet" and fleet_supports(run)]
     run_groups = group_runs(fleets)
-    trained: dict[str, int] = {}
-    for run_group in run_groups:
-        progress = read_progress(run_group.checkpoint_dir(root))
-        if progress is not None and progress.total == run_group.runs[0].n_timesteps:
-            resumed += 1
-            trained.update((run.run_id, min(progress.done, run.n_timesteps)) for run in run_group.runs)
+    trained, resumed_fleets = _training_progress(run_groups, root)
+    resumed += resumed_fleets
     for run in pending:
         online, done = run.mode == "online", trained.get(run.run_id, 0)
         agent_steps += run.n_timesteps - done if online else 0
