@@ -445,3 +445,18 @@ def test_the_plan_of_a_collection_in_its_acting_phase_counts_its_learning_done(t
     assert acting.agent_steps == fresh.agent_steps - k * (first.train_timesteps + 120)
     assert acting.gradient_steps == fresh.gradient_steps - k * online_updates(first, first.train_timesteps)
     assert acting.seconds < fresh.seconds and acting.resumed == 1
+
+
+def test_the_planned_time_is_the_runners_schedule():
+    from sb3_dbrm.experiments.reproduce import schedule_seconds
+
+    # three fleets of an hour on two workers: the third runs alone (an even split would say 1.5 hours)
+    assert schedule_seconds([], [(3600.0, frozenset())] * 3, 2) == 7200.0
+    assert schedule_seconds([], [(3600.0, frozenset())] * 3, 3) == 3600.0
+    # a training waits for its collection, while one that needs nothing fills the other worker
+    collections = [(500.0, frozenset({"a"})), (100.0, frozenset({"b"}))]
+    trainings = [(50.0, frozenset({"a"})), (300.0, frozenset({"b"})), (10.0, frozenset())]
+    # 0-500 a; 0-100 b, 100-110 the free run, 110-410 b's training; 500-550 a's
+    assert schedule_seconds(collections, trainings, 2) == 550.0
+    assert schedule_seconds(collections, trainings, 1) == 500 + 100 + 10 + 50 + 300
+    assert schedule_seconds([], [], 2) == 0.0

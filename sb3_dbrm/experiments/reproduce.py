@@ -11,11 +11,13 @@ done" instead of verdicts.
 
 import argparse
 import functools
+import heapq
 import inspect
 import json
 import os
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from contextlib import nullcontext
 from dataclasses import dataclass, replace
@@ -375,6 +377,42 @@ class SweepPlan:
     resumed: int = 0
 
 
+def schedule_seconds(
+    collections: list[tuple[float, frozenset[str]]], trainings: list[tuple[float, frozenset[str]]], workers: int
+) -> float:
+    """
+    The wall time of the sweep runner's schedule: its tasks run first come, first served, one per worker; the
+    collections are submitted first, and each training once the datasets it needs are collected.
+
+    :param collections: each collection's seconds and the ids of the datasets it collects, in submission order
+    :param trainings: each training's (a fleet's or a single run's) seconds and the ids of the datasets it needs,
+        in the order the runner submits those that are ready together
+    :param workers: parallel tasks
+    :return: seconds from the first task's start to the last one's end
+    """
+    queue: deque[tuple[float, frozenset[str]]] = deque(collections)
+    unsettled = set().union(*(ids for _, ids in collections))
+    waiting = list(trainings)
+
+    def release() -> None:
+        ready = [task for task in waiting if not task[1] & unsettled]
+        waiting[:] = [task for task in waiting if task[1] & unsettled]
+        queue.extend((task_seconds, frozenset()) for task_seconds, _ in ready)
+
+    release()
+    running: list[tuple[float, int, frozenset[str]]] = []  # (end, submission number, datasets it settles)
+    now, submitted = 0.0, 0
+    while queue or running:
+        while queue and len(running) < workers:
+            task_seconds, settles = queue.popleft()
+            heapq.heappush(running, (now + task_seconds, submitted, settles))
+            submitted += 1
+        now, _, settles = heapq.heappop(running)
+        unsettled -= settles
+        release()
+    return now
+
+
 def _collection_progress(
     groups: list[DatasetGroup], root: str | os.PathLike, learning_steps: Callable[[DatasetConfig], int]
 ) -> tuple[dict[str, int], dict[str, int], int]:
@@ -435,7 +473,7 @@ def plan_sweep(
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
 
     The sweep runner's tasks share ``min(workers, CPUs)`` cores, one each: the datasets first, and each fleet or
-    single run as soon as its datasets are done. Evaluations and diagnostics are not
+    single run as soon as its datasets are done (:func:`schedule_seconds`). Evaluations and diagnostics are not
     counted, nor the load of other jobs. On the fleet engine the datasets that differ only in seed are collected
     as one fleet (its learning at the fleet's online rate, its acting at :data:`FLEET_ACTING_RATE`); on the SB3
     engine each dataset is one model, and collecting without learning is counted at the learning rate. A fleet of
@@ -460,7 +498,6 @@ def plan_sweep(
     needed = {run.dataset.dataset_id: run.dataset for run in pending if run.dataset is not None}
     datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
     agent_steps = gradient_steps = 0
-    collecting = []
     by_fleet = [dataset for dataset in datasets if engine == "fleet" and fleet_collects(dataset)]
     groups = group_datasets(by_fleet, spec.name)
 
@@ -478,20 +515,25 @@ def plan_sweep(
 
     # what the fleets' checkpoints hold: a collection or a fleet started before resumes there
     learned, acted, resumed = _collection_progress(groups, root, learning_steps)
+    steps_of: dict[str, int] = {}  # each dataset's agent-steps, learning and acting
     for dataset in datasets:
         learning = learning_steps(dataset)
-        steps = learning if dataset.policy == "learning" else learning + dataset.n_steps
+        steps = steps_of[dataset.dataset_id] = learning if dataset.policy == "learning" else learning + dataset.n_steps
         done_learning = learned.get(dataset.dataset_id, 0)
         agent_steps += steps - done_learning - acted.get(dataset.dataset_id, 0)
         gradient_steps += online_updates(dataset, learning) - online_updates(dataset, done_learning)
-        if dataset not in by_fleet:
-            collecting.append(steps / SB3_ONLINE_RATE[dataset.algo] / online_speed)
+    # the collections as the runner submits them, fleets first, each with the datasets it settles
+    collecting: list[tuple[float, frozenset[str]]] = []
     for group in groups:
         first, k = group.datasets[0], len(group.datasets)
         learning = learning_steps(first) - learned.get(first.dataset_id, 0)
         acting = 0 if first.policy == "learning" else first.n_steps - acted.get(first.dataset_id, 0)
         group_seconds = k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE
-        collecting.append(group_seconds / online_speed)
+        collecting.append((group_seconds / online_speed, frozenset(dataset.dataset_id for dataset in group.datasets)))
+    for dataset in datasets:
+        if dataset not in by_fleet:
+            dataset_seconds = steps_of[dataset.dataset_id] / SB3_ONLINE_RATE[dataset.algo] / online_speed
+            collecting.append((dataset_seconds, frozenset([dataset.dataset_id])))
     fleets = [run for run in pending if engine == "fleet" and fleet_supports(run)]
     run_groups = group_runs(fleets)
     trained, resumed_fleets = _training_progress(run_groups, root)
@@ -501,25 +543,21 @@ def plan_sweep(
         agent_steps += run.n_timesteps - done if online else 0
         left = online_updates(run, run.n_timesteps) - online_updates(run, done) if online else run.n_timesteps - done
         gradient_steps += left
-    fleet_seconds = []
+    # the trainings in the runner's order, fleets first, each with the datasets it waits for
+    training: list[tuple[float, frozenset[str]]] = []
     for run_group in run_groups:
         online = run_group.runs[0].mode == "online"
         rates = FLEET_ONLINE_RATE if online else FLEET_OFFLINE_RATE
         left = sum(run.n_timesteps - trained.get(run.run_id, 0) for run in run_group.runs)
-        fleet_seconds.append(left / fleet_rate(rates, len(run_group.runs)) / (online_speed if online else speed))
-    single_seconds = [
-        run.n_timesteps / SB3_ONLINE_RATE[run.algo] / online_speed
-        if run.mode == "online"
-        else run.n_timesteps / SB3_OFFLINE_RATE[run.algo] / speed
-        for run in pending
-        if run not in fleets
-    ]
-    parallel = max(1, min(workers, os.cpu_count() or 1))
-    # runs start as their datasets are done: no less than an even split of all the tasks, nor than the longest
-    # collection followed by the longest training
-    tasks = [*collecting, *fleet_seconds, *single_seconds]
-    chain = max(collecting, default=0.0) + max([*fleet_seconds, *single_seconds], default=0.0)
-    seconds = max(sum(tasks) / parallel, chain, max(tasks, default=0.0))
+        group_seconds = left / fleet_rate(rates, len(run_group.runs)) / (online_speed if online else speed)
+        training.append((group_seconds, frozenset(run.dataset.dataset_id for run in run_group.runs if run.dataset)))
+    for run in pending:
+        if run not in fleets:
+            online = run.mode == "online"
+            run_seconds = run.n_timesteps / (SB3_ONLINE_RATE if online else SB3_OFFLINE_RATE)[run.algo]
+            needs = frozenset([run.dataset.dataset_id] if run.dataset else [])
+            training.append((run_seconds / (online_speed if online else speed), needs))
+    seconds = schedule_seconds(collecting, training, max(1, min(workers, os.cpu_count() or 1)))
     n_done = len(spec.runs) - len(pending)
     fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
     return SweepPlan(
