@@ -340,10 +340,11 @@ def test_a_dataset_given_to_several_members_is_stored_once(tmp_path: Path) -> No
     first, second = random_dataset("CartPole-v1", 400, seed=1), random_dataset("CartPole-v1", 300, seed=2)
     first.save(tmp_path / "first.npz")
     second.save(tmp_path / "second.npz")
-    copies = [first, TransitionDataset.load(tmp_path / "first.npz"), second, TransitionDataset.load(tmp_path / "second.npz")]
+    # members (p, seed): (2, 0), (2, 1), (6, 0), (6, 1); seed 0 trains on the first dataset, seed 1 on the second
+    copies = [first, second, TransitionDataset.load(tmp_path / "first.npz"), TransitionDataset.load(tmp_path / "second.npz")]
     given = {
-        "objects": [first, first, second, second],
-        "paths": [tmp_path / "first.npz", str(tmp_path / "first.npz"), tmp_path / "second.npz", tmp_path / "second.npz"],
+        "objects": [first, second, first, second],
+        "paths": [tmp_path / "first.npz", tmp_path / "second.npz", str(tmp_path / "first.npz"), tmp_path / "second.npz"],
         "copies": copies,
     }
     weights = {}
@@ -351,7 +352,7 @@ def test_a_dataset_given_to_several_members_is_stored_once(tmp_path: Path) -> No
         fleet = Fleet("pnorm_dbrm", "CartPole-v1", seeds=[0, 1], vary={"p": [2.0, 6.0]}, device="cpu")
         fleet.learn_offline(datasets, 60, log_interval=60)
         assert fleet.buffer.data.shape[0] == (4 if name == "copies" else 2)
-        assert fleet._member_rows.tolist() == ([0, 1, 2, 3] if name == "copies" else [0, 0, 1, 1])
+        assert fleet._member_rows.tolist() == ([0, 1, 2, 3] if name == "copies" else [0, 1, 0, 1])
         weights[name] = fleet.q_net.flat()
     assert th.equal(weights["objects"], weights["copies"]) and th.equal(weights["paths"], weights["copies"])
 
