@@ -118,14 +118,13 @@ class StackedBackprop:
 def squared_loss_and_grad(delta: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
     ``mean δ²`` over the batch and its gradient ``2δ/B``, bit for bit what autograd gives for
-    :func:`~sb3_dbrm.common.losses.squared_loss` (the mean's backward divides 1 by B, the square's multiplies
-    by 2δ), without recording a graph.
+    :func:`~sb3_dbrm.common.losses.squared_loss` (the mean's backward scales by 1/B rounded to the
+    tensor's float type, the square's multiplies by 2δ), without recording a graph.
 
     :param delta: residuals (K, B)
     :return: the losses (K,) and d loss / d δ (K, B)
     """
-    scale = th.ones(1, dtype=delta.dtype, device=delta.device) / delta.shape[-1]
-    return squared_loss(delta), scale * (2 * delta)
+    return squared_loss(delta), (2 * delta) * (1.0 / delta.shape[-1])
 
 
 def huber_loss_and_grad(delta: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -136,5 +135,4 @@ def huber_loss_and_grad(delta: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     :param delta: residuals (K, B)
     :return: the losses (K,) and d loss / d δ (K, B)
     """
-    scale = th.ones(1, dtype=delta.dtype, device=delta.device) / delta.shape[-1]
-    return huber_loss(delta), delta.clamp(-1.0, 1.0) * scale
+    return huber_loss(delta), delta.clamp(-1.0, 1.0) * (1.0 / delta.shape[-1])

@@ -301,6 +301,9 @@ class Fleet:
             self._beta_members = self.residual_weight.view(-1, 1, 1)
         if isinstance(self.p, th.Tensor):
             self._p_is_two = self.p.squeeze(1) == 2.0
+        # the loss and its gradient with respect to δ in closed form, where there is one (not for the p-norms)
+        p_norm = isinstance(self.p, th.Tensor) or (self.algo == "pnorm_dbrm" and self.p != 2.0)
+        self._loss_and_grad = huber_loss_and_grad if self.loss == "huber" else None if p_norm else squared_loss_and_grad
 
     def _build(self) -> None:
         """Networks initialized as SB3 initializes each member's, its optimizer, buffers and streams."""
@@ -407,12 +410,6 @@ class Fleet:
         delta = bellman_residuals(current_q.view(k * b, 1), next_q_values.reshape(k * b, -1), flat, self.gamma, beta)
         return delta.view(k, b)
 
-    @property
-    def _squared(self) -> bool:
-        """Whether every member's objective is ``mean δ²`` (DQN's and DBRM's Huber loss aside)."""
-        p_norm = isinstance(self.p, th.Tensor) or (self.algo == "pnorm_dbrm" and self.p != 2.0)
-        return self.loss != "huber" and not p_norm
-
     def _objective(self, delta: th.Tensor) -> th.Tensor:
         """Each member's loss from its residuals δ (K, B), as its SB3 class's ``train()`` computes it."""
         if self.loss == "huber":
@@ -466,11 +463,8 @@ class Fleet:
             # mean δ'·δ'': each residual's gradient is the other's value over B
             losses = (delta * second_delta).mean(dim=1)
             grad_delta, grad_second = (second_delta / b).unsqueeze(2), (delta / b).unsqueeze(2)
-        elif self.loss == "huber":
-            losses, grad_delta = huber_loss_and_grad(delta)
-            grad_delta = grad_delta.unsqueeze(2)
-        elif self._squared:
-            losses, grad_delta = squared_loss_and_grad(delta)
+        elif self._loss_and_grad is not None:
+            losses, grad_delta = self._loss_and_grad(delta)
             grad_delta = grad_delta.unsqueeze(2)
         else:  # a p-norm: autograd on the (K, B) residuals
             leaf = delta.detach().requires_grad_()
