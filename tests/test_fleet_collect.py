@@ -13,7 +13,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-from sb3_dbrm.experiments import parse_spec, run_sweep
+from sb3_dbrm.experiments import parse_spec, run_sweep, run_sweeps
 from sb3_dbrm.experiments.fleet_datasets import fleet_collects, fleet_source, group_datasets, learned_source
 from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER
 from sb3_dbrm.experiments.runs import dataset_folder, execute_dataset, run_folder
@@ -255,6 +255,18 @@ def test_a_trained_collector_starts_from_the_collector_of_the_same_learning(tmp_
     assert all(fleet_source(dataset, shared) is not None for dataset in trained.datasets)
     assert fleet_source(trained.datasets[0], straight) is None
     run_sweep(trained, shared, progress=False, engine="fleet")
+    # together: the trained sweep first, on one pool of two workers; its collection waits for the learning one's
+    together = tmp_path / "together"
+    reports = run_sweeps([trained, learning], together, workers=2, progress=False, engine="fleet")
+    assert [report.results_path.parent.name for report in reports] == ["act", "learn"]
+    assert all(outcome.status == "done" for report in reports for outcome in report.outcomes)
+    for config in trained.datasets:
+        shared_data, together_data = (
+            TransitionDataset.load(dataset_folder(root, config) / "dataset.npz") for root in (shared, together)
+        )
+        for key in ARRAYS:
+            np.testing.assert_array_equal(getattr(shared_data, key), getattr(together_data, key), err_msg=key)
+        assert "collector_from" in json.loads((dataset_folder(together, config) / "done.json").read_text())
     for config, source in zip(trained.datasets, learning.datasets, strict=True):
         folders = [dataset_folder(root, config) for root in (straight, shared)]
         first, second = (TransitionDataset.load(folder / "dataset.npz") for folder in folders)

@@ -229,16 +229,19 @@ def _fake_sweeps(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     """Replace the sweep runner by one that finishes each run at once, as the real one reports them."""
     sweeps = []
 
-    def run_sweep(spec, root, *args, display=None, on_outcome=None, **kwargs):
-        assert display is not None  # the reproduction's bars, which the sweep's own bar joins
-        sweeps.append(spec.name)
-        for run in spec.runs:
-            if not (run_folder(root, run) / DONE_FILE).exists():
-                finish(run, root)
-                on_outcome(Outcome("run", run.run_id, "done"))
-        return SweepReport([], 0, root / spec.name / "results.csv")
+    def run_sweeps(specs, root, *args, display=None, on_outcome=None, **kwargs):
+        assert display is not None  # the reproduction's bars, which the sweeps' own bars join
+        reports = []
+        for spec in specs:
+            sweeps.append(spec.name)
+            for run in spec.runs:
+                if not (run_folder(root, run) / DONE_FILE).exists():
+                    finish(run, root)
+                    on_outcome(spec.name, Outcome("run", run.run_id, "done"))
+            reports.append(SweepReport([], 0, root / spec.name / "results.csv"))
+        return reports
 
-    monkeypatch.setattr(reproduce_module, "run_sweep", run_sweep)
+    monkeypatch.setattr(reproduce_module, "run_sweeps", run_sweeps)
     return sweeps
 
 
@@ -295,13 +298,14 @@ def test_recorded_runs_are_not_trained_again(tmp_path, monkeypatch):
     shutil.rmtree(tmp_path / "runs")
     trained = []
 
-    def run_sweep(spec, root, *args, **kwargs):
+    def run_sweeps(specs, root, *args, **kwargs):
+        (spec,) = specs
         trained.extend(run.run_id for run in spec.runs)
         for run in spec.runs:
             finish(run, root)
-        return SweepReport([], 0, root / spec.name / "results.csv")
+        return [SweepReport([], 0, root / spec.name / "results.csv")]
 
-    monkeypatch.setattr(reproduce_module, "run_sweep", run_sweep)
+    monkeypatch.setattr(reproduce_module, "run_sweeps", run_sweeps)
     (section,) = reproduce(["onpolicy"], "smoke", tmp_path, workers=1, progress=False)
     assert trained == [run.run_id for run in runs[5:]] and section.progress is None
     assert "5 runs reused (5 from results.csv)" in (tmp_path / "REPORT.md").read_text()
@@ -366,10 +370,11 @@ def test_a_recorded_run_trained_again_for_its_model_is_checked_against_its_recor
     shutil.rmtree(tmp_path / "runs")
     job = Reproduction(tmp_path, "smoke", workers=1)
 
-    def train(name, sub, advance=True):  # the same evaluations for seed 0, others for seed 1
+    def train(names, subs, advance=True):  # the same evaluations for seed 0, others for seed 1
+        (sub,) = subs
         for run in sub.runs:
             finish(run, job.root, final=100.0 if run.seed == 0 else 55.0)
-        return SweepReport([], 0, job.root / sub.name / "results.csv")
+        return [SweepReport([], 0, job.root / sub.name / "results.csv")]
 
     monkeypatch.setattr(job, "_train", train)
     frame = job.sweep("onpolicy")
@@ -448,15 +453,37 @@ def test_the_plan_of_a_collection_in_its_acting_phase_counts_its_learning_done(t
 
 
 def test_the_planned_time_is_the_runners_schedule():
-    from sb3_dbrm.experiments.reproduce import schedule_seconds
+    from sb3_dbrm.experiments.reproduce import PlannedTask, schedule
+
+    def training(seconds: float, size: int, number: int, *needs: str) -> PlannedTask:
+        return PlannedTask(seconds, (1, -size, number), frozenset(needs))
 
     # three fleets of an hour on two workers: the third runs alone (an even split would say 1.5 hours)
-    assert schedule_seconds([], [(3600.0, frozenset())] * 3, 2) == 7200.0
-    assert schedule_seconds([], [(3600.0, frozenset())] * 3, 3) == 3600.0
-    # a training waits for its collection, while one that needs nothing fills the other worker
-    collections = [(500.0, frozenset({"a"})), (100.0, frozenset({"b"}))]
-    trainings = [(50.0, frozenset({"a"})), (300.0, frozenset({"b"})), (10.0, frozenset())]
-    # 0-500 a; 0-100 b, 100-110 the free run, 110-410 b's training; 500-550 a's
-    assert schedule_seconds(collections, trainings, 2) == 550.0
-    assert schedule_seconds(collections, trainings, 1) == 500 + 100 + 10 + 50 + 300
-    assert schedule_seconds([], [], 2) == 0.0
+    assert max(schedule([training(3600.0, 1, i) for i in range(3)], 2)) == 7200.0
+    assert max(schedule([training(3600.0, 1, i) for i in range(3)], 3)) == 3600.0
+    # the collections first; a training waits for its collection; of those ready, the largest first
+    tasks = [
+        PlannedTask(500.0, (0, -1, 0), settles=frozenset({"a"})),
+        PlannedTask(100.0, (0, -1, 1), settles=frozenset({"b"})),
+        training(50.0, 5, 2, "a"),
+        training(300.0, 30, 3, "b"),
+        training(10.0, 1, 4),  # needs nothing, but smaller than b's training, ready with it at 100
+    ]
+    # 0-500 a; 0-100 b, 100-400 b's training, 400-410 the free run; 500-550 a's
+    assert schedule(tasks, 2) == [500.0, 100.0, 550.0, 400.0, 410.0]
+    assert max(schedule(tasks, 1)) == 500 + 100 + 300 + 10 + 50
+    # a dataset no task collects is there already
+    assert schedule([training(5.0, 1, 0, "elsewhere")], 1) == [5.0]
+    assert schedule([], 2) == []
+
+
+def test_the_sweeps_of_an_invocation_are_planned_together():
+    plans = {p.sweep: p for p in plan(["offline", "pnorm"], "thesis", "nowhere", workers=2, engine="fleet")}
+    offline, pnorm = plans["offline"], plans["pnorm_offline"]
+    # the p-norm study's collections start from the off-policy ones' collectors: they wait for them
+    collections = [task for task in pnorm.tasks if task.settles]
+    assert len(collections) == 3 and all(task.needs and task.needs <= set(offline.fleet_datasets) for task in collections)
+    # together they end sooner than one after the other: each fills the worker the other's last fleet leaves idle
+    together = max(p.finish for p in plans.values())
+    assert max(offline.seconds, pnorm.seconds) < together < 0.95 * (offline.seconds + pnorm.seconds)
+    assert "done after" in plan_text(list(plans.values()), ["offline", "pnorm"], 2, "fleet")

@@ -304,7 +304,7 @@ class HeldPool:
             held = [self.name(task) == ("datasets", self.held_env) for _, task, _ in self.queue]
             function, task, root = self.queue.pop(held.index(False) if False in held else 0)
             self.log.append(("done", *self.name(task)))
-            yield function(task, root)
+            yield task, function(task, root)
 
 
 @pytest.mark.parametrize("failing", [None, "Acrobot-v1"])
@@ -351,3 +351,88 @@ def test_a_fleet_trains_as_soon_as_its_datasets_are_collected(failing, tmp_path,
         assert all(o.error.startswith("its dataset") for o in report.outcomes if o.kind == "run" and o.status == "failed")
     else:
         assert log.index(("done", "fleet", "Acrobot-v1")) < held
+
+
+class FifoPool:
+    """A pool that finishes tasks in the order submitted, logging each submission and end."""
+
+    def __init__(self) -> None:
+        self.queue, self.log = [], []
+
+    @staticmethod
+    def name(task) -> tuple[str, ...]:
+        from sb3_dbrm.experiments.fleet_datasets import DatasetGroup
+
+        if isinstance(task, DatasetGroup):
+            return "datasets", task.sweep, task.datasets[0].env_id
+        return "fleet", task.runs[0].sweep, task.runs[0].env_id
+
+    def submit(self, function, task, root) -> None:
+        self.queue.append((function, task, root))
+        self.log.append(("submit", *self.name(task)))
+
+    def completed(self):
+        while self.queue:
+            function, task, root = self.queue.pop(0)
+            self.log.append(("done", *self.name(task)))
+            yield task, function(task, root)
+
+
+def test_sweeps_run_together_fill_the_workers_and_start_collections_and_large_tasks_first(tmp_path, monkeypatch):
+    from contextlib import contextmanager
+
+    from sb3_dbrm.experiments import sweep as sweep_module
+    from sb3_dbrm.experiments.runs import Outcome
+    from sb3_dbrm.experiments.sweep import run_sweeps
+
+    envs = ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"]
+    online = parse_spec(tiny_spec(name="first", grid={"algo": ["dbrm"], "env": envs, "seed": [0, 1]}))
+    offline = parse_spec(
+        tiny_spec(
+            name="second",
+            n_timesteps=1_000,
+            mode="offline",
+            grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": [0, 1]},
+            dataset={"algo": "dqn", "n_steps": 50},
+        )
+    )
+    pool = FifoPool()
+
+    @contextmanager
+    def executor(*args):
+        yield pool
+
+    def collect(group, root):
+        return [Outcome("dataset", d.dataset_id, "done", summary={"n_steps": 50, "n_episodes": 1}) for d in group.datasets]
+
+    def train(group, root):
+        summary = {"mc_return": 0.0, "ci_low": 0.0, "ci_high": 0.0, "timestep": 100}
+        return [Outcome("run", run.run_id, "done", summary=summary) for run in group.runs]
+
+    monkeypatch.setattr(sweep_module, "_executor", executor)
+    monkeypatch.setattr(sweep_module, "execute_dataset_fleet", collect)
+    monkeypatch.setattr(sweep_module, "execute_fleet", train)
+    seen = []
+    first, second = run_sweeps(
+        [online, offline], tmp_path, workers=2, progress=False, engine="fleet", on_outcome=lambda *args: seen.append(args)
+    )
+    submitted = [entry[1:] for entry in pool.log if entry[0] == "submit"]
+    # the second sweep's collection first, though its sweep comes second; then its fleet, the largest (2 x 1 000
+    # steps against 2 x 150), as soon as a worker frees up; the first sweep's three fleets after it, in order
+    assert submitted == [
+        ("datasets", "second", "CartPole-v1"),
+        ("fleet", "first", "CartPole-v1"),
+        ("fleet", "second", "CartPole-v1"),
+        ("fleet", "first", "Acrobot-v1"),
+        ("fleet", "first", "MountainCar-v0"),
+    ]
+    # never more tasks out than workers
+    running = 0
+    for entry in pool.log:
+        running += 1 if entry[0] == "submit" else -1
+        assert running <= 2
+    assert len(first.outcomes) == 6 and len(second.outcomes) == 2 + 2
+    assert [name for name, _ in seen].count("first") == 6 and [name for name, _ in seen].count("second") == 4
+    assert second.seconds >= 0 and first.seconds >= second.seconds >= 0
+    with pytest.raises(ValueError, match="distinct names"):
+        run_sweeps([online, online], tmp_path, progress=False)

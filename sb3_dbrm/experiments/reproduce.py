@@ -17,7 +17,6 @@ import json
 import os
 import sys
 import time
-from collections import deque
 from collections.abc import Callable, Iterable
 from contextlib import nullcontext
 from dataclasses import dataclass, replace
@@ -50,7 +49,15 @@ from sb3_dbrm.experiments.runs import Outcome, dataset_folder, run_folder
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SpecError, SweepSpec, parse_spec
 from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed, measure_speed
 from sb3_dbrm.experiments.storage import DONE_FILE, is_done, read_json
-from sb3_dbrm.experiments.sweep import DEFAULT_ENGINE, ENGINES, EXECUTORS, run_sweep
+from sb3_dbrm.experiments.sweep import (
+    DEFAULT_ENGINE,
+    ENGINES,
+    EXECUTORS,
+    SweepReport,
+    run_sweeps,
+    task_order,
+    waits_for,
+)
 from sb3_dbrm.fleet.progress import read_progress
 from sb3_dbrm.reports.sections import steps_text
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
@@ -359,10 +366,13 @@ class SweepPlan:
     :param agent_steps: env steps left, of its unfinished runs and of the datasets they need collected
     :param gradient_steps: gradient steps left, online and offline, datasets' collectors included
     :param n_datasets: datasets to collect
-    :param seconds: the expected wall time at the measured rates
+    :param seconds: the expected wall time at the measured rates, of the sweep alone
     :param fleet_datasets: ids of the datasets it collects on the fleet engine
     :param resumed: fleets (collections and trainings) that resume from a checkpoint: the steps and time are what is
         left of them
+    :param tasks: the runner's tasks, for :func:`schedule`
+    :param done_after: when its last task ends, all sweeps of the invocation running together (:func:`plan`);
+        ``seconds`` until then
     """
 
     experiment: str
@@ -375,42 +385,65 @@ class SweepPlan:
     seconds: float
     fleet_datasets: tuple[str, ...] = ()
     resumed: int = 0
+    tasks: tuple["PlannedTask", ...] = ()
+    done_after: float | None = None
+
+    @property
+    def finish(self) -> float:
+        """When its last task ends: with the invocation's other sweeps if planned with them, else alone."""
+        return self.seconds if self.done_after is None else self.done_after
 
 
-def schedule_seconds(
-    collections: list[tuple[float, frozenset[str]]], trainings: list[tuple[float, frozenset[str]]], workers: int
-) -> float:
+@dataclass(frozen=True)
+class PlannedTask:
     """
-    The wall time of the sweep runner's schedule: its tasks run first come, first served, one per worker; the
-    collections are submitted first, and each training once the datasets it needs are collected.
+    One task of the runner as the plan counts it.
 
-    :param collections: each collection's seconds and the ids of the datasets it collects, in submission order
-    :param trainings: each training's (a fleet's or a single run's) seconds and the ids of the datasets it needs,
-        in the order the runner submits those that are ready together
+    :param seconds: its expected wall time
+    :param order: its place among the tasks ready at once (:func:`~sb3_dbrm.experiments.sweep.task_order`)
+    :param needs: the datasets it waits for (those no planned task collects are there already)
+    :param settles: the datasets it collects
+    """
+
+    seconds: float
+    order: tuple[int, int, int]
+    needs: frozenset[str] = frozenset()
+    settles: frozenset[str] = frozenset()
+
+
+def schedule(tasks: list[PlannedTask], workers: int) -> list[float]:
+    """
+    The sweep runner's schedule, simulated: when each task ends. A task is ready once the datasets it needs are
+    collected; whenever a worker is free it takes the first ready task by ``order``
+    (:func:`~sb3_dbrm.experiments.sweep.run_sweeps`).
+
+    :param tasks: the tasks, of one sweep or of several run together
     :param workers: parallel tasks
-    :return: seconds from the first task's start to the last one's end
+    :return: each task's end, in seconds from the first one's start
     """
-    queue: deque[tuple[float, frozenset[str]]] = deque(collections)
-    unsettled = set().union(*(ids for _, ids in collections))
-    waiting = list(trainings)
+    settled_by = [task.settles for task in tasks]
+    unsettled: set[str] = set().union(*settled_by)
+    waiting = list(range(len(tasks)))
+    ready: list[tuple[tuple[int, int, int], int]] = []
+    ends = [0.0] * len(tasks)
 
     def release() -> None:
-        ready = [task for task in waiting if not task[1] & unsettled]
-        waiting[:] = [task for task in waiting if task[1] & unsettled]
-        queue.extend((task_seconds, frozenset()) for task_seconds, _ in ready)
+        for index in [index for index in waiting if not tasks[index].needs & unsettled]:
+            waiting.remove(index)
+            heapq.heappush(ready, (tasks[index].order, index))
 
     release()
-    running: list[tuple[float, int, frozenset[str]]] = []  # (end, submission number, datasets it settles)
-    now, submitted = 0.0, 0
-    while queue or running:
-        while queue and len(running) < workers:
-            task_seconds, settles = queue.popleft()
-            heapq.heappush(running, (now + task_seconds, submitted, settles))
-            submitted += 1
-        now, _, settles = heapq.heappop(running)
-        unsettled -= settles
+    running: list[tuple[float, int]] = []  # (end, task)
+    now = 0.0
+    while ready or running:
+        while ready and len(running) < workers:
+            _, index = heapq.heappop(ready)
+            ends[index] = now + tasks[index].seconds
+            heapq.heappush(running, (ends[index], index))
+        now, index = heapq.heappop(running)
+        unsettled -= settled_by[index]
         release()
-    return now
+    return ends
 
 
 def _collection_progress(
@@ -473,7 +506,8 @@ def plan_sweep(
     The work left in a sweep, and its wall time at the rates measured on this machine (an estimate).
 
     The sweep runner's tasks share ``min(workers, CPUs)`` cores, one each: the datasets first, and each fleet or
-    single run as soon as its datasets are done (:func:`schedule_seconds`). Evaluations and diagnostics are not
+    single run as soon as its datasets are done (:func:`schedule`; the plan's ``seconds`` are the sweep's alone,
+    :func:`plan` schedules the sweeps of an invocation together, as they run). Evaluations and diagnostics are not
     counted, nor the load of other jobs. On the fleet engine the datasets that differ only in seed are collected
     as one fleet (its learning at the fleet's online rate, its acting at :data:`FLEET_ACTING_RATE`); on the SB3
     engine each dataset is one model, and collecting without learning is counted at the learning rate. A fleet of
@@ -522,18 +556,22 @@ def plan_sweep(
         done_learning = learned.get(dataset.dataset_id, 0)
         agent_steps += steps - done_learning - acted.get(dataset.dataset_id, 0)
         gradient_steps += online_updates(dataset, learning) - online_updates(dataset, done_learning)
-    # the collections as the runner submits them, fleets first, each with the datasets it settles
-    collecting: list[tuple[float, frozenset[str]]] = []
+    # the runner's tasks: the collections (fleets, then single datasets), each with the datasets it settles
+    tasks: list[PlannedTask] = []
     for group in groups:
         first, k = group.datasets[0], len(group.datasets)
         learning = learning_steps(first) - learned.get(first.dataset_id, 0)
         acting = 0 if first.policy == "learning" else first.n_steps - acted.get(first.dataset_id, 0)
         group_seconds = k * learning / fleet_rate(FLEET_ONLINE_RATE, k) + k * acting / FLEET_ACTING_RATE
-        collecting.append((group_seconds / online_speed, frozenset(dataset.dataset_id for dataset in group.datasets)))
+        ids = frozenset(dataset.dataset_id for dataset in group.datasets)
+        sources = frozenset(waits_for(group, before))  # an earlier sweep's collection that its collectors start from
+        tasks.append(PlannedTask(group_seconds / online_speed, task_order(group, len(tasks)), sources, ids))
     for dataset in datasets:
         if dataset not in by_fleet:
             dataset_seconds = steps_of[dataset.dataset_id] / SB3_ONLINE_RATE[dataset.algo] / online_speed
-            collecting.append((dataset_seconds, frozenset([dataset.dataset_id])))
+            tasks.append(
+                PlannedTask(dataset_seconds, task_order(dataset, len(tasks)), settles=frozenset([dataset.dataset_id]))
+            )
     fleets = [run for run in pending if engine == "fleet" and fleet_supports(run)]
     run_groups = group_runs(fleets)
     trained, resumed_fleets = _training_progress(run_groups, root)
@@ -543,25 +581,35 @@ def plan_sweep(
         agent_steps += run.n_timesteps - done if online else 0
         left = online_updates(run, run.n_timesteps) - online_updates(run, done) if online else run.n_timesteps - done
         gradient_steps += left
-    # the trainings in the runner's order, fleets first, each with the datasets it waits for
-    training: list[tuple[float, frozenset[str]]] = []
+    # the trainings, fleets and single runs, each with the datasets it waits for
     for run_group in run_groups:
         online = run_group.runs[0].mode == "online"
         rates = FLEET_ONLINE_RATE if online else FLEET_OFFLINE_RATE
         left = sum(run.n_timesteps - trained.get(run.run_id, 0) for run in run_group.runs)
         group_seconds = left / fleet_rate(rates, len(run_group.runs)) / (online_speed if online else speed)
-        training.append((group_seconds, frozenset(run.dataset.dataset_id for run in run_group.runs if run.dataset)))
+        needs = frozenset(run.dataset.dataset_id for run in run_group.runs if run.dataset)
+        tasks.append(PlannedTask(group_seconds, task_order(run_group, len(tasks)), needs))
     for run in pending:
         if run not in fleets:
             online = run.mode == "online"
             run_seconds = run.n_timesteps / (SB3_ONLINE_RATE if online else SB3_OFFLINE_RATE)[run.algo]
             needs = frozenset([run.dataset.dataset_id] if run.dataset else [])
-            training.append((run_seconds / (online_speed if online else speed), needs))
-    seconds = schedule_seconds(collecting, training, max(1, min(workers, os.cpu_count() or 1)))
+            tasks.append(PlannedTask(run_seconds / (online_speed if online else speed), task_order(run, len(tasks)), needs))
+    seconds = max(schedule(tasks, max(1, min(workers, os.cpu_count() or 1))), default=0.0)
     n_done = len(spec.runs) - len(pending)
     fleet_ids = tuple(dataset.dataset_id for dataset in by_fleet)
     return SweepPlan(
-        experiment, spec.name, len(spec.runs), n_done, agent_steps, gradient_steps, len(datasets), seconds, fleet_ids, resumed
+        experiment,
+        spec.name,
+        len(spec.runs),
+        n_done,
+        agent_steps,
+        gradient_steps,
+        len(datasets),
+        seconds,
+        fleet_ids,
+        resumed,
+        tuple(tasks),
     )
 
 
@@ -597,7 +645,10 @@ def plan(
         before = [dataset for earlier in plans for dataset in earlier.fleet_datasets]
         finished = record.finished(spec)
         plans.append(plan_sweep(experiment, spec, root, workers, engine, finished, before, speed, online_speed))
-    return plans
+    # the sweeps run together on one pool (Reproduction.train_sweeps): each done when its last task ends
+    tasks = [task for sweep_plan in plans for task in sweep_plan.tasks]
+    ends = iter(schedule(tasks, max(1, min(workers, os.cpu_count() or 1))))
+    return [replace(p, done_after=max((next(ends) for _ in p.tasks), default=0.0)) for p in plans]
 
 
 def _duration(seconds: float) -> str:
@@ -618,7 +669,7 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
     :return: the text
     """
     parallel = max(1, min(workers, os.cpu_count() or 1))
-    header = ("experiment", "sweep", "runs done", "agent-steps", "gradient steps", "datasets", "expected time")
+    header = ("experiment", "sweep", "runs done", "agent-steps", "gradient steps", "datasets", "done after")
     rows = [
         (
             p.experiment,
@@ -627,7 +678,7 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
             steps_text(p.agent_steps),
             steps_text(p.gradient_steps),
             str(p.n_datasets),
-            _duration(p.seconds),
+            _duration(p.finish),
         )
         for p in plans
     ]
@@ -638,7 +689,7 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
         steps_text(sum(p.agent_steps for p in plans)),
         steps_text(sum(p.gradient_steps for p in plans)),
         str(sum(p.n_datasets for p in plans)),
-        _duration(sum(p.seconds for p in plans)),
+        _duration(max((p.finish for p in plans), default=0.0)),
     )
     widths = [max(len(row[i]) for row in (header, *rows, total)) for i in range(len(header))]
 
@@ -674,6 +725,7 @@ def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engi
         f"Planned compute ({engine} engine, {parallel} task{'s' if parallel > 1 else ''} at a time): an estimate, at the"
         " rates measured on a 2-core machine",
         rates,
+        'The sweeps run together, on one pool of workers: "done after" is when each one\'s last task is expected to end.',
         line(header),
         *(line(row) for row in rows),
         line(total),
@@ -769,6 +821,7 @@ class Reproduction:
         self.specs: dict[str, SweepSpec] = {}
         self.chain_updates, self.chain_lr = CHAIN_UPDATES, CHAIN_LEARNING_RATE
         self.record = Record.read(out)
+        self.reports: dict[str, SweepReport] = {}  # the sweeps trained by this invocation
         self.recorded: dict[str, set[str]] = {}  # sweep -> the run ids taken from the record, not from folders
         self.run_seconds_by_run: dict[tuple[str, str], float] = {}
         self.bias: pd.DataFrame | None = None
@@ -778,54 +831,81 @@ class Reproduction:
 
     def sweep(self, name: str) -> pd.DataFrame:
         """
-        Run (or resume) a sweep, unless only reporting, and return the tidy results of its finished runs.
+        Run (or resume) a sweep, unless only reporting or trained already (:meth:`train_sweeps`), and return the
+        tidy results of its finished runs.
 
         :param name: a key of :data:`SPEC_FILES`
         :return: the rows of its finished runs (of this profile's spec only)
         """
-        if name not in self.frames:
-            spec = self.specs[name] = profile_spec(name, self.profile)
-            start = time.perf_counter()
-            in_folders = {run.run_id for run in spec.runs if is_done(run_folder(self.root, run))}
-            self.recorded[name] = self.record.finished(spec) - in_folders
-            n_reused = len(in_folders)
-            if self.train:
-                todo = [run for run in spec.runs if run.run_id not in self.recorded[name]]
-                n_reused = self._train(name, replace(spec, runs=todo)).n_skipped
-            self.seconds[name] = time.perf_counter() - start
+        if name not in self.descriptions:
+            spec = self._prepare(name)
+            if self.train and name not in self.reports:
+                self.train_sweeps([name])
             self._collect(name)
-            if self.train:  # the sweep's new runs go to the record at once, not only with the report
-                self.write_record()
             n_done = self.done[name][0]
             from_record = f" ({len(self.recorded[name])} from results.csv)" if self.recorded[name] else ""
             if self.train:
-                reused = f"{n_reused + len(self.recorded[name])} runs reused{from_record}"
+                reused = f"{self.reports[name].n_skipped + len(self.recorded[name])} runs reused{from_record}"
             else:
+                self.seconds[name] = 0.0
                 reused = f"report only, {n_done} runs done{from_record}"
             self.descriptions[name] = _describe_spec(spec, spec.raw) + f"; {reused}"
         return self.frames[name]
 
-    def _train(self, name: str, spec: SweepSpec, advance: bool = True):  # -> sweep.SweepReport
-        """
-        Run the unfinished runs of ``spec`` (a sweep or some of its runs), failing loudly if any fails.
+    def _prepare(self, name: str) -> SweepSpec:
+        """A sweep's spec, and which of its runs are taken from the record (finished there, not in a folder)."""
+        if name not in self.specs:
+            spec = self.specs[name] = profile_spec(name, self.profile)
+            in_folders = {run.run_id for run in spec.runs if is_done(run_folder(self.root, run))}
+            self.recorded[name] = self.record.finished(spec) - in_folders
+        return self.specs[name]
 
-        :param name: a key of :data:`SPEC_FILES`
-        :param spec: the runs to train
+    def train_sweeps(self, names: Iterable[str]) -> None:
+        """
+        Run the unfinished runs of several sweeps together, on one pool of workers
+        (:func:`~sb3_dbrm.experiments.sweep.run_sweeps`), then write the record; fail loudly if any failed.
+
+        A sweep's minutes are then the wall clock from the start until its last task ended.
+
+        :param names: keys of :data:`SPEC_FILES`; those trained already are left out
+        """
+        names = [name for name in dict.fromkeys(names) if name not in self.reports]
+        if not names:
+            return
+        specs = [self._prepare(name) for name in names]
+        todo = [
+            replace(spec, runs=[run for run in spec.runs if run.run_id not in self.recorded[name]])
+            for name, spec in zip(names, specs, strict=True)
+        ]
+        reports = self._train(names, todo)
+        for name, report in zip(names, reports, strict=True):
+            self.reports[name], self.seconds[name] = report, report.seconds
+            self._collect(name)
+        self.write_record()  # the sweeps' new runs go to the record at once, not only with the report
+        failed = [(name, report.failed) for name, report in zip(names, reports, strict=True) if report.failed]
+        if failed:
+            name, outcomes = failed[0]
+            raise RuntimeError(f"{name}: {len(outcomes)} runs failed: {outcomes[0].error}")
+
+    def _train(self, names: list[str], specs: list[SweepSpec], advance: bool = True):  # -> list[sweep.SweepReport]
+        """
+        Run the unfinished runs of ``specs`` (sweeps or some of their runs) on one pool of workers.
+
+        :param names: the specs' keys of :data:`SPEC_FILES`
+        :param specs: the runs to train
         :param advance: count them on the experiments' bars (not for recorded runs trained again: counted already)
         """
-        report = run_sweep(
-            spec,
+        keys = {spec.name: name for name, spec in zip(names, specs, strict=True)}
+        return run_sweeps(
+            specs,
             self.root,
             self.workers,
             self.executor,
             self.address,
             engine=self.engine,
             display=self.display,
-            on_outcome=functools.partial(self._advance, name) if advance else None,
+            on_outcome=(lambda sweep, outcome: self._advance(keys[sweep], outcome)) if advance else None,
         )
-        if report.failed:
-            raise RuntimeError(f"{name}: {len(report.failed)} runs failed: {report.failed[0].error}")
-        return report
 
     def _collect(self, name: str) -> None:
         """The rows, counts and seconds of a sweep's finished runs: from their folders, else from the record."""
@@ -887,7 +967,9 @@ class Reproduction:
             return False
         recorded = self.record.rows(spec.name, {run.run_id for run in missing})
         start = time.perf_counter()
-        self._train(name, replace(spec, runs=missing), advance=False)
+        (report,) = self._train([name], [replace(spec, runs=missing)], advance=False)
+        if report.failed:
+            raise RuntimeError(f"{name}: {len(report.failed)} runs failed: {report.failed[0].error}")
         self.seconds[name] += time.perf_counter() - start
         self._collect(name)
         trained = self.frames[name]
@@ -1151,6 +1233,8 @@ def reproduce(
     with Progress(*columns, TimeElapsedColumn(), console=console, disable=not progress) as job.display:
         if train:
             job.add_bars(experiments)
+            # every sweep's unfinished runs together: one sweep's tasks fill the workers another's leave idle
+            job.train_sweeps(name for experiment in experiments for name in experiment_sweeps(experiment))
         sections = [job.section(experiment) for experiment in experiments]
     job.display = None
     total = time.perf_counter() - start

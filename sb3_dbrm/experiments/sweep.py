@@ -9,9 +9,12 @@ collected, while others are still being collected. See ``docs/experiments.md``.
 """
 
 import argparse
+import heapq
+import itertools
 import json
 import os
 import sys
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -21,7 +24,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sb3_dbrm.common.checks import int_at_least, output_folder
-from sb3_dbrm.experiments.fleet_datasets import DatasetGroup, execute_dataset_fleet, fleet_collects, group_datasets
+from sb3_dbrm.experiments.fleet_datasets import (
+    DatasetGroup,
+    execute_dataset_fleet,
+    fleet_collects,
+    group_datasets,
+    learned_source,
+)
 from sb3_dbrm.experiments.fleet_runs import FleetGroup, execute_fleet, fleet_supports, group_runs
 from sb3_dbrm.experiments.pool import process_pool
 from sb3_dbrm.experiments.results import RESULTS_FILE, collect_results, write_csv
@@ -45,11 +54,13 @@ class SweepReport:
     :param outcomes: one per task run now (runs finished before are counted in ``n_skipped``)
     :param n_skipped: runs already finished before this sweep started
     :param results_path: the sweep's tidy results (all its finished runs)
+    :param seconds: wall clock from the start of the call that ran it to its last task's end (0 if none ran)
     """
 
     outcomes: list[Outcome]
     n_skipped: int
     results_path: Path
+    seconds: float = 0.0
 
     @property
     def failed(self) -> list[Outcome]:
@@ -107,11 +118,11 @@ class _SerialPool:
     def submit(self, function: Callable[[Any, str], Result], task: Task, root: str) -> None:
         self.queue.append((function, task, root))
 
-    def completed(self) -> Iterator[Result]:
-        """Each task's result as it finishes, until none is left."""
+    def completed(self) -> Iterator[tuple[Task, Result]]:
+        """Each task with its result as it finishes, until none is left."""
         while self.queue:
             function, task, root = self.queue.popleft()
-            yield function(task, root)
+            yield task, function(task, root)
 
 
 class _PendingPool:
@@ -127,15 +138,16 @@ class _PendingPool:
     def _result(self, handle: Any) -> Result:
         raise NotImplementedError
 
-    def completed(self) -> Iterator[Result]:
-        """Each task's result as it finishes, until none is left (tasks submitted meanwhile included)."""
+    def completed(self) -> Iterator[tuple[Task, Result]]:
+        """Each task with its result as it finishes, until none is left (tasks submitted meanwhile included)."""
         while self.pending:
             for handle in self._finished():
                 task = self.pending.pop(handle)
                 try:
-                    yield self._result(handle)
+                    result = self._result(handle)
                 except Exception as error:  # the worker died (a task's own errors come back as outcomes)
-                    yield _lost(task, error)
+                    result = _lost(task, error)
+                yield task, result
 
 
 class _ProcessPool(_PendingPool):
@@ -229,6 +241,60 @@ def needs(run: RunConfig, dataset_ids: set[str]) -> bool:
     return run.dataset is not None and run.dataset.dataset_id in dataset_ids
 
 
+def task_size(task: Task) -> int:
+    """
+    A task's work, in steps: the runner starts the largest of the tasks ready first.
+
+    :param task: a run, a dataset, or a fleet of either
+    :return: its runs' training steps, or its datasets' transitions and learning steps
+    """
+    if isinstance(task, FleetGroup):
+        return sum(run.n_timesteps for run in task.runs)
+    if isinstance(task, DatasetGroup):
+        return sum(task_size(dataset) for dataset in task.datasets)
+    if isinstance(task, DatasetConfig):
+        return task.n_steps + (task.train_timesteps if task.policy == "trained" else 0)
+    return task.n_timesteps
+
+
+def task_order(task: Task, number: int) -> tuple[int, int, int]:
+    """
+    The runner's order among the tasks ready to start: collections first (they release the trainings), then the
+    largest first (so that the small ones fill the workers' gaps at the end), then the order they became ready.
+
+    :param task: a run, a dataset, or a fleet of either
+    :param number: the task's number in the order it was made ready
+    :return: a key to sort by
+    """
+    return (0 if isinstance(task, DatasetGroup | DatasetConfig) else 1, -task_size(task), number)
+
+
+def waits_for(group: DatasetGroup, dataset_ids: set[str]) -> set[str]:
+    """
+    The datasets among ``dataset_ids`` that a collection fleet starts from: the :func:`learned_source` of its
+    ``trained`` datasets, whose collectors it reuses once they are collected instead of learning them again.
+
+    :param group: the collection fleet
+    :param dataset_ids: the datasets still to collect
+    :return: the ids it waits for
+    """
+    sources = (learned_source(dataset) for dataset in group.datasets)
+    return {source.dataset_id for source in sources if source is not None and source.dataset_id in dataset_ids}
+
+
+@dataclass
+class _Sweep:
+    """A sweep's share of a :func:`run_sweeps` call: its pending work, the fleets and runs waiting, what came back."""
+
+    spec: SweepSpec
+    pending_runs: list[RunConfig]
+    pending_datasets: list[DatasetConfig]
+    waiting: list[tuple[tuple[RunConfig, ...], bool]]  # (runs, whether they train as a fleet), not yet ready
+    outcomes: list[Outcome]
+    n_tasks: int
+    seconds: float = 0.0
+
+
 def run_sweep(
     spec: SweepSpec,
     root: str | os.PathLike,
@@ -257,6 +323,45 @@ def run_sweep(
     :param on_outcome: called with each task's outcome (a fleet's: one per run) as it comes
     :return: the report
     """
+    callback = None if on_outcome is None else (lambda _, outcome: on_outcome(outcome))
+    (report,) = run_sweeps([spec], root, workers, executor, address, progress, engine, display, callback)
+    return report
+
+
+def run_sweeps(
+    specs: list[SweepSpec],
+    root: str | os.PathLike,
+    workers: int = 1,
+    executor: str = "process",
+    address: str | None = None,
+    progress: bool = True,
+    engine: str = DEFAULT_ENGINE,
+    display: "Progress | None" = None,
+    on_outcome: Callable[[str, Outcome], None] | None = None,
+) -> list[SweepReport]:
+    """
+    Run several sweeps' unfinished runs (and the datasets they need) on one pool of workers, then write each
+    sweep's tidy results.
+
+    The sweeps' tasks share the workers: a worker that one sweep's last fleet leaves idle takes the next sweep's
+    work. A task starts once the datasets it needs are collected (a dataset needed by several sweeps is collected
+    once, by the first); a collection fleet whose collectors start where another collection's end (its
+    :func:`~sb3_dbrm.experiments.fleet_datasets.learned_source`) waits for that one instead of learning the same
+    again. Of the tasks ready, collections start first, then the largest (:func:`task_order`).
+
+    :param specs: the parsed specs, with distinct names
+    :param root: the output root; each sweep writes to ``<root>/<name>`` (and ``<root>/datasets``)
+    :param workers: parallel tasks (local processes; with Ray, the CPUs of a local Ray instance)
+    :param executor: ``process`` (a local process pool) or ``ray``
+    :param address: with Ray, the cluster's address (``auto`` or ``HOST:PORT``); ``None`` starts a local instance,
+        else every ready task is handed to the cluster at once
+    :param progress: show a progress bar per sweep over its tasks and one line per finished task
+    :param engine: ``fleet`` or ``sb3`` (:func:`run_sweep`)
+    :param display: a started ``rich`` progress display to show the sweeps' bars and lines in, and to take the bars
+        out of when done; ``None``: a display of its own, shown if ``progress``
+    :param on_outcome: called with the sweep's name and each task's outcome (a fleet's: one per run) as it comes
+    :return: one report per spec, in order; a report's ``seconds`` is the wall clock until its sweep's last task ended
+    """
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -266,28 +371,44 @@ def run_sweep(
         raise ValueError(f"`workers` must be >= 1 (got {workers})")
     if engine not in ENGINES:
         raise ValueError(f"`engine` must be one of {ENGINES} (got {engine!r})")
-    check_existing_runs(spec, root)
+    names = [spec.name for spec in specs]
+    if len(set(names)) < len(names):
+        raise ValueError(f"`specs` must have distinct names (got {names})")
+    for spec in specs:
+        check_existing_runs(spec, root)
     root = os.path.abspath(root)  # workers (and Ray nodes) may run elsewhere
-    sweep_folder = Path(root) / spec.name
-    sweep_folder.mkdir(parents=True, exist_ok=True)
+    console = display.console if display is not None else Console(stderr=True, quiet=not progress, soft_wrap=True)
     import yaml
 
-    atomic_write_bytes(sweep_folder / "spec.yml", yaml.safe_dump(spec.raw, sort_keys=False).encode())
-
-    pending_runs: list[RunConfig] = [run for run in spec.runs if not is_done(run_folder(root, run))]
-    n_skipped = len(spec.runs) - len(pending_runs)
-    needed = {run.dataset.dataset_id: run.dataset for run in pending_runs if run.dataset is not None}
-    pending_datasets = [dataset for dataset in needed.values() if not is_done(dataset_folder(root, dataset))]
-
-    console = display.console if display is not None else Console(stderr=True, quiet=not progress, soft_wrap=True)
-    console.print(
-        f"sweep {spec.name}: {len(spec.runs)} runs, {n_skipped} finished before, {len(pending_runs)} to run"
-        + (f", {len(pending_datasets)} datasets to collect" if pending_datasets else "")
-        + f" ({engine} engine, {executor}, {workers} workers) -> {sweep_folder}"
-    )
-    outcomes: list[Outcome] = []
+    sweeps: list[_Sweep] = []
+    claimed: set[str] = set()  # datasets an earlier sweep of the call collects
+    for spec in specs:
+        sweep_folder = Path(root) / spec.name
+        sweep_folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(sweep_folder / "spec.yml", yaml.safe_dump(spec.raw, sort_keys=False).encode())
+        pending_runs = [run for run in spec.runs if not is_done(run_folder(root, run))]
+        needed = {run.dataset.dataset_id: run.dataset for run in pending_runs if run.dataset is not None}
+        pending_datasets = [
+            dataset for key, dataset in needed.items() if key not in claimed and not is_done(dataset_folder(root, dataset))
+        ]
+        claimed.update(dataset.dataset_id for dataset in pending_datasets)
+        fleet_runs = [run for run in pending_runs if engine == "fleet" and fleet_supports(run)]
+        waiting = [(group.runs, True) for group in group_runs(fleet_runs)]
+        waiting += [((run,), False) for run in pending_runs if run not in fleet_runs]
+        n_tasks = len(pending_runs) + len(pending_datasets)
+        sweeps.append(_Sweep(spec, pending_runs, pending_datasets, waiting, [], n_tasks))
+        n_skipped = len(spec.runs) - len(pending_runs)
+        console.print(
+            f"sweep {spec.name}: {len(spec.runs)} runs, {n_skipped} finished before, {len(pending_runs)} to run"
+            + (f", {len(pending_datasets)} datasets to collect" if pending_datasets else "")
+            + f" ({engine} engine, {executor}, {workers} workers) -> {sweep_folder}"
+        )
+    n_tasks = sum(sweep.n_tasks for sweep in sweeps)
+    # tasks running at once: the workers' number, so that the runner, not the pool's queue, picks the next one
+    # (a Ray cluster's own CPUs decide there)
+    limit = n_tasks if executor == "ray" and address is not None else workers
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    n_tasks = len(pending_runs) + len(pending_datasets)
+    start = time.perf_counter()
     with (
         # nothing to run: no pool (nor Ray) to start
         _executor(executor if n_tasks else "process", min(workers, max(n_tasks, 1)), address) as pool,
@@ -297,71 +418,108 @@ def run_sweep(
             else nullcontext(display)
         ) as bar,
     ):
-        task = bar.add_task(spec.name, total=n_tasks)
+        bars = [bar.add_task(sweep.spec.name, total=sweep.n_tasks) for sweep in sweeps]
+        n_outcomes = 0
 
-        def record(stream: Iterable[Outcome | list[Outcome]]) -> None:
-            for item in stream:
-                for outcome in item if isinstance(item, list) else [item]:
-                    outcomes.append(outcome)
-                    bar.advance(task)
-                    bar.console.print(f"[{len(outcomes)}/{n_tasks}] {_describe(outcome)}")
-                    if on_outcome is not None:
-                        on_outcome(outcome)
+        def record(index: int, items: Iterable[Outcome]) -> None:
+            nonlocal n_outcomes
+            sweep = sweeps[index]
+            for outcome in items:
+                sweep.outcomes.append(outcome)
+                sweep.seconds = time.perf_counter() - start
+                n_outcomes += 1
+                bar.advance(bars[index])
+                bar.console.print(f"[{n_outcomes}/{n_tasks}] {_describe(outcome)}")
+                if on_outcome is not None:
+                    on_outcome(sweep.spec.name, outcome)
 
-        # Datasets first: the runs that share one then start together instead of waiting on its lock
+        ready: list[tuple[tuple[int, int, int], int, Callable[[Any, str], Result], Task]] = []
+        numbers = itertools.count()
+        owner: dict[int, int] = {}  # id() of a task running -> its sweep
+
+        def make_ready(index: int, function: Callable[[Any, str], Result], task: Task) -> None:
+            heapq.heappush(ready, (task_order(task, next(numbers)), index, function, task))
+
+        # the collections first: the runs that share a dataset then start together instead of waiting on its lock;
         # on the fleet engine the datasets that differ only in their seed are collected as one fleet
-        fleet_datasets = [dataset for dataset in pending_datasets if engine == "fleet" and fleet_collects(dataset)]
-        for group in group_datasets(fleet_datasets, spec.name):
-            pool.submit(execute_dataset_fleet, group, root)
-        for dataset in pending_datasets:
-            if dataset not in fleet_datasets:
-                pool.submit(execute_dataset, dataset, root)
-        # each fleet (each single run) starts once its datasets are collected, while others still are
-        unsettled = {dataset.dataset_id for dataset in pending_datasets}
+        unsettled = set(claimed)
+        held: list[tuple[int, DatasetGroup, set[str]]] = []  # collection fleets waiting for their collectors' source
+        for index, sweep in enumerate(sweeps):
+            fleet_datasets = [d for d in sweep.pending_datasets if engine == "fleet" and fleet_collects(d)]
+            for group in group_datasets(fleet_datasets, sweep.spec.name):
+                sources = waits_for(group, unsettled)
+                if sources:
+                    held.append((index, group, sources))
+                else:
+                    make_ready(index, execute_dataset_fleet, group)
+            for dataset in sweep.pending_datasets:
+                if dataset not in fleet_datasets:
+                    make_ready(index, execute_dataset, dataset)
         failed: set[str] = set()
-        fleet_runs = [run for run in pending_runs if engine == "fleet" and fleet_supports(run)]
-        # (runs, whether they train as a fleet), each entry submitted once all its datasets are settled
-        waiting: list[tuple[tuple[RunConfig, ...], bool]] = [(group.runs, True) for group in group_runs(fleet_runs)]
-        waiting += [((run,), False) for run in pending_runs if run not in fleet_runs]
 
         def release() -> None:
-            """Submit the waiting fleets and runs whose datasets are all settled (those of failed ones fail)."""
-            ready, still = [], []
-            for entry in waiting:
-                (still if any(needs(run, unsettled) for run in entry[0]) else ready).append(entry)
-            waiting[:] = still
-            for run in (run for runs, _ in ready for run in runs if needs(run, failed)):
-                assert run.dataset is not None
-                record([Outcome("run", run.run_id, "failed", error=f"its dataset {run.dataset.dataset_id} failed")])
-            # the fleets first: the largest tasks, so that the single runs fill the workers' gaps after them
-            fleets = [run for runs, fleet in ready if fleet for run in runs if not needs(run, failed)]
-            for group in group_runs(fleets):
-                pool.submit(execute_fleet, group, root)
-            for runs, fleet in ready:
-                if not fleet and not needs(runs[0], failed):
-                    pool.submit(execute_run, runs[0], root)
+            """Make ready the collections, fleets and runs whose datasets are settled (those of failed ones fail)."""
+            still_held = []
+            for index, group, sources in held:
+                if sources & unsettled:
+                    still_held.append((index, group, sources))
+                else:  # its source collected (or failed: it then learns its collectors itself)
+                    make_ready(index, execute_dataset_fleet, group)
+            held[:] = still_held
+            for index, sweep in enumerate(sweeps):
+                ready_runs, still = [], []
+                for entry in sweep.waiting:
+                    (still if any(needs(run, unsettled) for run in entry[0]) else ready_runs).append(entry)
+                sweep.waiting[:] = still
+                for run in (run for runs, _ in ready_runs for run in runs if needs(run, failed)):
+                    assert run.dataset is not None
+                    error = f"its dataset {run.dataset.dataset_id} failed"
+                    record(index, [Outcome("run", run.run_id, "failed", error=error)])
+                fleets = [run for runs, fleet in ready_runs if fleet for run in runs if not needs(run, failed)]
+                for group in group_runs(fleets):
+                    make_ready(index, execute_fleet, group)
+                for runs, fleet in ready_runs:
+                    if not fleet and not needs(runs[0], failed):
+                        make_ready(index, execute_run, runs[0])
+
+        def submit() -> None:
+            """Start the first tasks ready, up to the limit of tasks running at once."""
+            while ready and len(owner) < limit:
+                _, index, function, task = heapq.heappop(ready)
+                owner[id(task)] = index
+                pool.submit(function, task, root)
 
         release()  # the runs that need no dataset to be collected
-        for item in pool.completed():
-            record([item])
-            for outcome in item if isinstance(item, list) else [item]:
+        submit()
+        for task, item in pool.completed():
+            items = item if isinstance(item, list) else [item]
+            index = owner.pop(id(task))
+            record(index, items)
+            for outcome in items:
                 if outcome.kind == "dataset":
                     unsettled.discard(outcome.task_id)
                     if outcome.status == "failed":
                         failed.add(outcome.task_id)
-            if waiting:
+            if held or any(sweep.waiting for sweep in sweeps):
                 release()
-        if display is not None:  # the caller's display goes on without this sweep's bar
-            bar.remove_task(task)
+            submit()
+        if display is not None:  # the caller's display goes on without these sweeps' bars
+            for task in bars:
+                bar.remove_task(task)
 
-    results_path = sweep_folder / RESULTS_FILE
-    write_csv(collect_results(sweep_folder, [run.run_id for run in spec.runs]), results_path)
-    counts = {status: sum(o.status == status for o in outcomes) for status in ("done", "skipped", "busy", "failed")}
-    console.print(
-        f"sweep {spec.name}: {counts['done']} done, {counts['skipped'] + n_skipped} finished before, "
-        f"{counts['busy']} held by another runner, {counts['failed']} failed; results in {results_path}"
-    )
-    return SweepReport(outcomes, n_skipped, results_path)
+    reports = []
+    for sweep in sweeps:
+        spec = sweep.spec
+        results_path = Path(root) / spec.name / RESULTS_FILE
+        write_csv(collect_results(Path(root) / spec.name, [run.run_id for run in spec.runs]), results_path)
+        counts = {status: sum(o.status == status for o in sweep.outcomes) for status in ("done", "skipped", "busy", "failed")}
+        n_skipped = len(spec.runs) - len(sweep.pending_runs)
+        console.print(
+            f"sweep {spec.name}: {counts['done']} done, {counts['skipped'] + n_skipped} finished before, "
+            f"{counts['busy']} held by another runner, {counts['failed']} failed; results in {results_path}"
+        )
+        reports.append(SweepReport(sweep.outcomes, n_skipped, results_path, sweep.seconds))
+    return reports
 
 
 def main(argv: list[str] | None = None) -> int:
