@@ -25,7 +25,7 @@ from sb3_dbrm.fleet.buffers import FleetBatch
 from sb3_dbrm.fleet.collect import collect_datasets
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
 from sb3_dbrm.fleet.fleet import CHECKPOINT_FILE, Fleet, make_member_env
-from sb3_dbrm.fleet.networks import clip_member_grad_norms
+from sb3_dbrm.fleet.networks import StackedAdam, clip_member_grad_norms
 from sb3_dbrm.fleet.progress import Progress, read_progress
 from sb3_dbrm.offline import TransitionDataset
 
@@ -210,6 +210,28 @@ def test_stacked_adam_is_k_independent_adams() -> None:
         together.update(batch)
         alone.update(FleetBatch(*(tensor[1:2] for tensor in batch)))
     th.testing.assert_close(together.q_net.flat()[1], alone.q_net.flat()[0], rtol=0, atol=0)
+
+
+def test_stacked_adam_steps_as_torch_adam_bit_for_bit_across_a_state_reload() -> None:
+    """After its first step the fused kernel is called directly: the same bits as torch's fused Adam, every step."""
+    generator = th.Generator().manual_seed(0)
+    shapes = [(3, 4, 64), (3, 1, 64), (3, 64, 2), (3, 1, 2)]
+    mine = [th.randn(shape, generator=generator).requires_grad_() for shape in shapes]
+    reference = [param.detach().clone().requires_grad_() for param in mine]
+    adam = StackedAdam(mine, [5e-4] * 3)
+    torch_adam = th.optim.Adam(reference, lr=5e-4, fused=True)
+    for step in range(60):
+        grads = [th.randn(shape, generator=generator) for shape in shapes]
+        for param, other, grad in zip(mine, reference, grads, strict=True):
+            param.grad, other.grad = grad.clone(), grad.clone()
+        adam.step()
+        torch_adam.step()
+        assert all(th.equal(a, b) for a, b in zip(mine, reference, strict=True)), step
+        if step == 30:  # a checkpoint's state loaded into a new optimizer goes on the same way
+            state = adam.state_dict()
+            adam = StackedAdam(mine, [5e-4] * 3)
+            adam.load_state_dict(state)
+    assert adam._fused_state is not None  # the direct path ran
 
 
 def record_sb3_schedule(algo: str, total: int, **kwargs) -> dict[str, list]:

@@ -191,13 +191,21 @@ class StackedAdam:
         self.exp_avgs = [th.zeros_like(param) for param in self.params]
         self.exp_avg_sqs = [th.zeros_like(param) for param in self.params]
         self.step_count = 0
+        # torch Adam's state tensors (moments, steps), once it has made them: the fused kernel is then called on
+        # them directly, without the optimizer's per-step bookkeeping (the same kernel and arguments, the same bits)
+        self._fused_state: tuple[list[th.Tensor], list[th.Tensor], list[th.Tensor]] | None = None
 
     @th.no_grad()
     def step(self) -> None:
         """One Adam step of every member, from the parameters' gradients."""
         self.step_count += 1
         if self.torch_adam is not None:
-            self.torch_adam.step()
+            if self._fused_state is None or self.params[0].device.type != "cpu":
+                self.torch_adam.step()  # makes the state on its first step
+                states = [self.torch_adam.state[param] for param in self.params]
+                self._fused_state = tuple([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq", "step"))
+                return
+            self._fused_step(*self._fused_state)
             return
         beta1, beta2 = self.betas
         bias_correction1 = 1 - beta1**self.step_count
@@ -210,6 +218,34 @@ class StackedAdam:
             denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
             step_size = (self.lr / -bias_correction1).view(-1, *([1] * (param.dim() - 1)))
             param.addcdiv_(exp_avg * step_size, denom)
+
+    def _fused_step(self, exp_avgs: list[th.Tensor], exp_avg_sqs: list[th.Tensor], steps: list[th.Tensor]) -> None:
+        """What ``torch.optim.Adam(fused=True).step()`` does on the CPU (``torch.optim.adam._fused_adam``), called directly."""
+        assert self.torch_adam is not None
+        group = self.torch_adam.param_groups[0]
+        grads = [param.grad for param in self.params]
+        if any(grad is None for grad in grads):  # torch skips those parameters
+            self.torch_adam.step()
+            return
+        beta1, beta2 = group["betas"]
+        th._foreach_add_(steps, 1)
+        th._fused_adam_(
+            self.params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
 
     def moments(self, i: int) -> tuple[th.Tensor, th.Tensor]:
         """The first and second moments of parameter ``i`` (zeros before the first step)."""
@@ -237,6 +273,7 @@ class StackedAdam:
         """
         if self.torch_adam is not None:
             self.torch_adam.load_state_dict(state["torch_adam"])
+            self._fused_state = None  # new state tensors
         for tensor, saved in zip(self.exp_avgs + self.exp_avg_sqs, state["exp_avgs"] + state["exp_avg_sqs"], strict=True):
             tensor.copy_(saved)
         self.step_count = int(state["step"])
