@@ -37,7 +37,14 @@ VARIANTS = {
         dict(policy_kwargs=dict(**TRUNK, dueling=False, head_net_arch=[256], head_activation_fn=nn.ReLU, head_init="glorot")),
     ),
     "DQN": ("dqn", dict(policy_kwargs=TRUNK)),
+    # what of the 256-unit layer protects: an extra layer (depth) or more units (width)
+    "DBRM, 64-unit layer": (
+        "dbrm",
+        dict(policy_kwargs=dict(**TRUNK, dueling=False, head_net_arch=[64], head_activation_fn=nn.ReLU, head_init="glorot")),
+    ),
+    "DBRM, 256-256 trunk": ("dbrm", dict(policy_kwargs=dict(net_arch=[256, 256], activation_fn=nn.Tanh))),
 }
+DEFAULT_VARIANTS = ["DBRM, no head", "DBRM, dueling split", "DBRM, 256-unit layer", "DQN"]
 
 
 def timeline(variant: str, seeds: list[int], timesteps: int) -> pd.DataFrame:
@@ -132,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     parser.add_argument("--timesteps", type=int, default=60_000)
-    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=DEFAULT_VARIANTS)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/flat_solution.csv"))
     parser.add_argument("--plot", action="store_true", help="also draw the time courses next to the CSV (.png)")
     parser.add_argument("--from-csv", action="store_true", help="train nothing: summarize (and plot) the CSV at --out")
