@@ -307,18 +307,12 @@ class HeldPool:
             yield task, function(task, root)
 
 
-@pytest.mark.parametrize("failing", [None, "Acrobot-v1"])
-def test_a_fleet_trains_as_soon_as_its_datasets_are_collected(failing, tmp_path, monkeypatch):
+def fake_tasks(monkeypatch, pool, failing: str | None = None) -> None:
+    """The sweep runner on ``pool``, with collections and fleets that finish at once (those of env ``failing`` fail)."""
     from contextlib import contextmanager
 
     from sb3_dbrm.experiments import sweep as sweep_module
     from sb3_dbrm.experiments.runs import Outcome
-
-    envs = ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"]
-    spec = parse_spec(
-        tiny_spec(mode="offline", grid={"algo": ["dbrm"], "env": envs, "seed": [0, 1]}, dataset={"algo": "dqn", "n_steps": 50})
-    )
-    pool = HeldPool(held_env="MountainCar-v0")
 
     @contextmanager
     def executor(*args):
@@ -335,6 +329,18 @@ def test_a_fleet_trains_as_soon_as_its_datasets_are_collected(failing, tmp_path,
     monkeypatch.setattr(sweep_module, "_executor", executor)
     monkeypatch.setattr(sweep_module, "execute_dataset_fleet", collect)
     monkeypatch.setattr(sweep_module, "execute_fleet", train)
+
+
+@pytest.mark.parametrize("failing", [None, "Acrobot-v1"])
+def test_a_fleet_trains_as_soon_as_its_datasets_are_collected(failing, tmp_path, monkeypatch):
+
+    envs = ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"]
+    spec = parse_spec(
+        tiny_spec(mode="offline", grid={"algo": ["dbrm"], "env": envs, "seed": [0, 1]}, dataset={"algo": "dqn", "n_steps": 50})
+    )
+    pool = HeldPool(held_env="MountainCar-v0")
+
+    fake_tasks(monkeypatch, pool, failing)
     report = run_sweep(spec, tmp_path, workers=2, progress=False, engine="fleet")
     log = pool.log
     # every collection is submitted first; the CartPole and Acrobot fleets train before MountainCar's datasets are in
@@ -379,10 +385,7 @@ class FifoPool:
 
 
 def test_sweeps_run_together_fill_the_workers_and_start_collections_and_large_tasks_first(tmp_path, monkeypatch):
-    from contextlib import contextmanager
 
-    from sb3_dbrm.experiments import sweep as sweep_module
-    from sb3_dbrm.experiments.runs import Outcome
     from sb3_dbrm.experiments.sweep import run_sweeps
 
     envs = ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"]
@@ -398,20 +401,7 @@ def test_sweeps_run_together_fill_the_workers_and_start_collections_and_large_ta
     )
     pool = FifoPool()
 
-    @contextmanager
-    def executor(*args):
-        yield pool
-
-    def collect(group, root):
-        return [Outcome("dataset", d.dataset_id, "done", summary={"n_steps": 50, "n_episodes": 1}) for d in group.datasets]
-
-    def train(group, root):
-        summary = {"mc_return": 0.0, "ci_low": 0.0, "ci_high": 0.0, "timestep": 100}
-        return [Outcome("run", run.run_id, "done", summary=summary) for run in group.runs]
-
-    monkeypatch.setattr(sweep_module, "_executor", executor)
-    monkeypatch.setattr(sweep_module, "execute_dataset_fleet", collect)
-    monkeypatch.setattr(sweep_module, "execute_fleet", train)
+    fake_tasks(monkeypatch, pool)
     seen = []
     first, second = run_sweeps(
         [online, offline], tmp_path, workers=2, progress=False, engine="fleet", on_outcome=lambda *args: seen.append(args)
