@@ -311,6 +311,25 @@ def test_recorded_runs_are_not_trained_again(tmp_path, monkeypatch):
     assert "5 runs reused (5 from results.csv)" in (tmp_path / "REPORT.md").read_text()
 
 
+def test_the_record_is_written_as_each_task_ends(tmp_path, monkeypatch):
+    # a sitting can end without warning, run folder and all: results.csv holds every run finished by then
+    runs = profile_spec("onpolicy", "smoke").runs
+    recorded = []
+
+    def run_sweeps(specs, root, *args, on_task=None, **kwargs):
+        (spec,) = specs
+        for start in range(0, len(spec.runs), 4):  # three "fleets" of 4 runs
+            for run in spec.runs[start : start + 4]:
+                finish(run, root)
+            on_task(spec.name)
+            recorded.append(sorted(set(pd.read_csv(tmp_path / "results.csv")["run_id"])))
+        return [SweepReport([], 0, root / spec.name / "results.csv")]
+
+    monkeypatch.setattr(reproduce_module, "run_sweeps", run_sweeps)
+    reproduce(["onpolicy"], "smoke", tmp_path, workers=1, progress=False)
+    assert recorded == [sorted(run.run_id for run in runs[:end]) for end in (4, 8, 12)]
+
+
 def test_a_run_of_another_length_in_the_record_is_not_finished(tmp_path):
     spec = profile_spec("onpolicy", "smoke")
     for run in spec.runs:

@@ -402,9 +402,19 @@ def test_sweeps_run_together_fill_the_workers_and_start_collections_and_large_ta
     pool = FifoPool()
 
     fake_tasks(monkeypatch, pool)
-    seen = []
+    seen, ended = [], []
+
+    def task_ended(name: str) -> None:  # each task once, after all its outcomes
+        ended.append((name, len(seen)))
+
     first, second = run_sweeps(
-        [online, offline], tmp_path, workers=2, progress=False, engine="fleet", on_outcome=lambda *args: seen.append(args)
+        [online, offline],
+        tmp_path,
+        workers=2,
+        progress=False,
+        engine="fleet",
+        on_outcome=lambda *args: seen.append(args),
+        on_task=task_ended,
     )
     submitted = [entry[1:] for entry in pool.log if entry[0] == "submit"]
     # the second sweep's collection first, though its sweep comes second; then its fleet, the largest (2 x 1 000
@@ -424,5 +434,7 @@ def test_sweeps_run_together_fill_the_workers_and_start_collections_and_large_ta
     assert len(first.outcomes) == 6 and len(second.outcomes) == 2 + 2
     assert [name for name, _ in seen].count("first") == 6 and [name for name, _ in seen].count("second") == 4
     assert second.seconds >= 0 and first.seconds >= second.seconds >= 0
+    # in the order they ended (FIFO: as submitted), each after its 1 (collection) or 2 (fleet) outcomes
+    assert ended == [("second", 2), ("first", 4), ("second", 6), ("first", 8), ("first", 10)]
     with pytest.raises(ValueError, match="distinct names"):
         run_sweeps([online, online], tmp_path, progress=False)

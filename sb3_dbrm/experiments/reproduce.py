@@ -863,7 +863,8 @@ class Reproduction:
     def train_sweeps(self, names: Iterable[str]) -> None:
         """
         Run the unfinished runs of several sweeps together, on one pool of workers
-        (:func:`~sb3_dbrm.experiments.sweep.run_sweeps`), then write the record; fail loudly if any failed.
+        (:func:`~sb3_dbrm.experiments.sweep.run_sweeps`), writing the record as each task ends and once more at
+        the end; fail loudly if any failed.
 
         A sweep's minutes are then the wall clock from the start until its last task ended.
 
@@ -905,7 +906,19 @@ class Reproduction:
             engine=self.engine,
             display=self.display,
             on_outcome=(lambda sweep, outcome: self._advance(keys[sweep], outcome)) if advance else None,
+            on_task=(lambda sweep: self._record_progress(keys[sweep])) if advance else None,
         )
+
+    def _record_progress(self, name: str) -> None:
+        """
+        A task of sweep ``name`` has ended: write the record with its finished runs at once.
+
+        So a sitting that ends without warning (the machine taken back, the run folder with it) leaves in
+        ``results.csv`` every run finished until then, ready to commit, instead of only what the last complete
+        invocation wrote.
+        """
+        self._collect(name)
+        self.write_record()
 
     def _collect(self, name: str) -> None:
         """The rows, counts and seconds of a sweep's finished runs: from their folders, else from the record."""

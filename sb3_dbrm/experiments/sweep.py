@@ -338,6 +338,7 @@ def run_sweeps(
     engine: str = DEFAULT_ENGINE,
     display: "Progress | None" = None,
     on_outcome: Callable[[str, Outcome], None] | None = None,
+    on_task: Callable[[str], None] | None = None,
 ) -> list[SweepReport]:
     """
     Run several sweeps' unfinished runs (and the datasets they need) on one pool of workers, then write each
@@ -360,6 +361,8 @@ def run_sweeps(
     :param display: a started ``rich`` progress display to show the sweeps' bars and lines in, and to take the bars
         out of when done; ``None``: a display of its own, shown if ``progress``
     :param on_outcome: called with the sweep's name and each task's outcome (a fleet's: one per run) as it comes
+    :param on_task: called with the sweep's name once a task's outcomes are all in (a fleet's runs at once), before
+        the next task starts
     :return: one report per spec, in order; a report's ``seconds`` is the wall clock until its sweep's last task ended
     """
     from rich.console import Console
@@ -495,6 +498,8 @@ def run_sweeps(
             items = item if isinstance(item, list) else [item]
             index = owner.pop(id(task))
             record(index, items)
+            if on_task is not None:
+                on_task(sweeps[index].spec.name)
             for outcome in items:
                 if outcome.kind == "dataset":
                     unsettled.discard(outcome.task_id)
