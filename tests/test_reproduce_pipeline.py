@@ -330,6 +330,24 @@ def test_the_record_is_written_as_each_task_ends(tmp_path, monkeypatch):
     assert recorded == [sorted(run.run_id for run in runs[:end]) for end in (4, 8, 12)]
 
 
+def test_the_drift_section_waits_only_for_the_runs_it_reads(tmp_path):
+    # the DBRM agents of Acrobot, on- and off-policy: the off-policy sweep's other envs and DQN need not be done
+    for run in profile_spec("onpolicy", "smoke").runs:
+        finish(run, tmp_path / "runs")
+    offline = profile_spec("offline", "smoke").runs
+    drift_runs = [run for run in offline if run.env_id == "Acrobot-v1" and run.algo == "dbrm"]
+    for run in drift_runs[:-1]:
+        finish(run, tmp_path / "runs")
+    job = Reproduction(tmp_path, "smoke", workers=1, train=False)
+    section = job.incomplete("drift")  # counted: the 2 seeds' Acrobot DBRM runs of each sweep
+    assert len(drift_runs) == 2 and section.progress == "3 of 4 runs done"
+    finish(drift_runs[-1], tmp_path / "runs")
+    job = Reproduction(tmp_path, "smoke", workers=1, train=False)
+    assert job.incomplete("drift") is None
+    # the off-policy section reads all its runs, and the on-policy ones (12) it compares with
+    assert job.incomplete("offline").progress == f"{12 + len(drift_runs)} of {12 + len(offline)} runs done"
+
+
 def test_a_run_of_another_length_in_the_record_is_not_finished(tmp_path):
     spec = profile_spec("onpolicy", "smoke")
     for run in spec.runs:

@@ -100,6 +100,16 @@ def experiment_sweeps(experiment: str) -> list[str]:
 # The analyses beside the sweeps, as the report states them
 CHAIN_UPDATES = 60  # full-batch updates of the chain MDP's tables (thesis Fig. 4.4)
 DRIFT_ENV, DRIFT_RESTARTS, DRIFT_HORIZON = "Acrobot-v1", 20, 200  # thesis Fig. B.2: trajectories cut at 200 steps
+
+
+def drift_run(run: RunConfig) -> bool:
+    """Whether the drift analysis reads a run: the DBRM agents of :data:`DRIFT_ENV`, on- and off-policy."""
+    return run.env_id == DRIFT_ENV and run.algo == "dbrm"
+
+
+# The runs of its sweeps that an experiment's section reads, where not all of them: the section is complete, and
+# written, once those are done
+SECTION_RUNS: dict[str, Callable[[RunConfig], bool]] = {"drift": drift_run}
 BIAS_STATES = 100  # states per final model at which the determinism check measures the bias term
 # the smoke profile tests the pipeline, not the bias term's precision: fewer states
 PROFILE_BIAS_STATES = {"smoke": 10}
@@ -811,6 +821,7 @@ class Reproduction:
         self.engine, self.train = engine, train
         self.root = out / "runs"
         self.done: dict[str, tuple[int, int]] = {}  # sweep -> (finished runs, runs)
+        self.finished: dict[str, set[str]] = {}  # sweep -> the run ids finished (in folders or in the record)
         # a started rich display with a bar per experiment (runs done of its runs), which the sweeps advance
         self.display: Progress | None = None
         self.bars: dict[str, TaskID] = {}
@@ -932,7 +943,8 @@ class Reproduction:
         ]
         frames = [frame for frame in frames if not frame.empty]
         self.frames[name] = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-        self.done[name] = (len(in_folders) + len(self.recorded[name]), len(spec.runs))
+        self.finished[name] = in_folders | self.recorded[name]
+        self.done[name] = (len(self.finished[name]), len(spec.runs))
         # each run's and dataset's wall clock: from its folder when done there, else from the record (runs.csv)
         datasets = {run.dataset.dataset_id: run.dataset for run in spec.runs if run.dataset is not None}
         tasks = [((spec.name, run.run_id), run_folder(self.root, run)) for run in spec.runs]
@@ -1044,18 +1056,26 @@ class Reproduction:
         The section of an experiment whose runs are not all done (running its sweeps first), or ``None``.
 
         :param experiment: one of :data:`EXPERIMENTS`
-        :return: a section saying "N of M runs done", or ``None`` when every run of its sweeps is done
+        :return: a section saying "N of M runs done", or ``None`` when every run of its sweeps that it reads is done
+            (:data:`SECTION_RUNS`: the drift analysis reads only the DBRM runs of its env)
         """
         from sb3_dbrm.reports.sections import TITLES, incomplete_section
 
         names = experiment_sweeps(experiment)
         for name in names:
             self.sweep(name)
-        n_done, n_runs = (sum(self.done[name][i] for name in names) for i in (0, 1))
+        reads = SECTION_RUNS.get(experiment, lambda run: True)
+        counts = {}
+        for name in names:
+            runs = [run.run_id for run in self.specs[name].runs if reads(run)]
+            counts[name] = (len(self.finished[name].intersection(runs)), len(runs))
+        n_done, n_runs = (sum(count[i] for count in counts.values()) for i in (0, 1))
         if n_done == n_runs:
             return None
-        detail = ", ".join(f"`{self.specs[name].name}` {self.done[name][0]} of {self.done[name][1]}" for name in names)
+        detail = ", ".join(f"`{self.specs[name].name}` {done} of {total}" for name, (done, total) in counts.items())
         detail = f"Runs done per sweep: {detail}."
+        if experiment in SECTION_RUNS:
+            detail += " (of the runs it reads)"
         if experiment == "pnorm":  # what the runs will cover, said before they are done
             from sb3_dbrm.reports.thesis import pnorm_scope
 
