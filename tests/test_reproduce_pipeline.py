@@ -348,6 +348,18 @@ def test_the_drift_section_waits_only_for_the_runs_it_reads(tmp_path):
     assert job.incomplete("offline").progress == f"{12 + len(drift_runs)} of {12 + len(offline)} runs done"
 
 
+def test_the_record_writes_counts_as_integers_beside_offline_runs(tmp_path):
+    # the offline runs' empty terminations must not turn the online runs' counts into floats (a rewrite of every row)
+    for name in ("onpolicy", "offline"):
+        for run in profile_spec(name, "smoke").runs[:1]:
+            finish(run, tmp_path / "runs")
+    reproduce(["onpolicy", "offline"], "smoke", tmp_path, workers=1, train=False)
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    column = lines[0].split(",").index("terminations")
+    counts = {line.split(",")[0]: line.split(",")[column] for line in lines[2:]}
+    assert counts["onpolicy"].isdigit() and counts["offline"] == ""
+
+
 def test_a_run_of_another_length_in_the_record_is_not_finished(tmp_path):
     spec = profile_spec("onpolicy", "smoke")
     for run in spec.runs:

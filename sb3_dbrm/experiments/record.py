@@ -140,6 +140,8 @@ def write_record(
     """
     folder = Path(folder)
     if not results.empty:  # in one order whatever the sweeps' order: a rewrite changes only the rows that changed
+        if "terminations" in results:  # a count, empty for offline runs: written as 40, not 40.0, beside them
+            results = results.assign(terminations=results["terminations"].astype("Int64"))
         write_csv(results.sort_values([*KEY, "timestep"], kind="stable"), folder / RESULTS_FILE)
     if seconds:
         runs = [{"sweep": sweep, "run_id": run_id, "seconds": round(value, 3)} for (sweep, run_id), value in seconds.items()]
