@@ -469,11 +469,19 @@ def test_each_checkpoint_records_its_progress_beside_it(mode: str, tmp_path: Pat
             fleet.learn(300, checkpoint_dir=tmp_path, checkpoint_interval=100)
         else:
             fleet.learn_offline(random_dataset("CartPole-v1", 500), 300, checkpoint_dir=tmp_path, checkpoint_interval=100)
-    assert seen == [(100, Progress(mode, 100, 300)), (200, Progress(mode, 200, 300))]
+    assert [(steps, progress.phase, progress.done, progress.total) for steps, progress in seen] == [
+        (100, mode, 100, 300),
+        (200, mode, 200, 300),
+    ]
+    # and the wall clock of the work up to it, as the checkpoint holds it
+    assert 0 < seen[0][1].seconds < seen[1][1].seconds
+    assert seen[1][1].seconds == round(th.load(tmp_path / CHECKPOINT_FILE, weights_only=False)["seconds"], 3)
     acting = tmp_path / "acting"
     collector = Fleet("dqn", "CartPole-v1", seeds=[0, 1], device="cpu")
     collect_datasets(collector, 200, checkpoint_dir=acting, checkpoint_interval=100)
-    assert read_progress(acting) == Progress("acting", 200, 200)
+    progress = read_progress(acting)
+    assert progress is not None and (progress.phase, progress.done, progress.total) == ("acting", 200, 200)
+    assert progress.seconds > 0
     assert read_progress(tmp_path / "nowhere") is None
 
 

@@ -176,3 +176,57 @@ def test_runs_with_another_time_limit_train_in_another_fleet() -> None:
     runs = [run for limit in (None, 250) for run in parse_spec(spec(max_episode_steps=limit)).runs if run.algo == "dbrm"]
     groups = group_runs(runs)
     assert len(groups) == 2 and {group.runs[0].max_episode_steps for group in groups} == {None, 250}
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("kind", ["run", "learning dataset", "acting dataset"])
+def test_a_resumed_fleet_counts_the_seconds_of_the_attempt_it_resumed(
+    kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A fleet killed after a checkpoint and resumed: its seconds are the earlier attempt's up to it, and this one's."""
+    from sb3_dbrm.fleet import collect
+    from sb3_dbrm.fleet.fleet import Fleet
+
+    dqn = {**TINY, "target_update_interval": 50}
+    if kind == "run":
+        raw = spec(n_timesteps=300, grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": [0, 1]})
+    else:
+        policy = {"policy": "learning"} if kind == "learning dataset" else {"policy": "trained", "train_timesteps": 100}
+        dataset = {"algo": "dqn", "n_steps": 300, "hyperparams": dqn, **policy}
+        raw = spec(mode="offline", grid={"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": [0, 1]}, dataset=dataset)
+
+    if kind == "acting dataset":  # killed while acting, after the learning
+        save_acting = collect._atomic_save
+
+        def save_acting_as_if_slow_then_die(state: dict, path: Path) -> None:
+            save_acting({**state, "seconds": state["seconds"] + 1_000.0}, path)
+            raise _Killed
+
+        monkeypatch.setattr(collect, "_atomic_save", save_acting_as_if_slow_then_die)
+    else:
+        save = Fleet.save_checkpoint
+
+        def save_as_if_slow_then_die(self: Fleet, folder: Path) -> Path:
+            self._made_at -= 1_000.0  # as if this attempt had worked 1 000 s more before its first checkpoint
+            save(self, folder)
+            raise _Killed
+
+        monkeypatch.setattr(Fleet, "save_checkpoint", save_as_if_slow_then_die)
+    killed = run_sweep(parse_spec(raw), tmp_path, workers=1, progress=False, engine="fleet")
+    task_kind = "run" if kind == "run" else "dataset"
+    assert {outcome.status for outcome in killed.outcomes if outcome.kind == task_kind} == {"failed"}
+    monkeypatch.undo()
+    report = run_sweep(parse_spec(raw), tmp_path, workers=1, progress=False, engine="fleet")
+    outcomes = [outcome for outcome in report.outcomes if outcome.kind == task_kind]
+    assert [outcome.status for outcome in outcomes] == ["done", "done"]
+    folder = tmp_path / ("tiny" if kind == "run" else "datasets")
+    markers = [json.loads(path.read_text()) for path in folder.glob("*/done.json")]
+    assert len(markers) == 2
+    for marker in markers:
+        # the earlier attempt's 1 000 s are counted, then shared out over the fleet's two members
+        assert 1_000 < marker["fleet_seconds"] < 1_000 + report.seconds + 60
+        assert marker["seconds"] == pytest.approx(marker["fleet_seconds"] / 2)
+    assert sum(outcome.seconds for outcome in outcomes) == pytest.approx(markers[0]["fleet_seconds"])

@@ -193,14 +193,14 @@ def _collect_held(group: DatasetGroup, root: str, start: float) -> list[Outcome]
     if len(sources) < len(found):
         sources = []  # the fleet learns: its members learn together or not at all
     try:
-        summaries = _collect_fleet(group, folders, checkpoint_dir, sources or None)
+        summaries, earlier = _collect_fleet(group, folders, checkpoint_dir, sources or None)
     except Exception as error:
         for folder in folders:
             atomic_write_bytes(folder / "error.txt", traceback.format_exc().encode())
         message = f"{type(error).__name__}: {error}"
         seconds = time.perf_counter() - start
         return [Outcome("dataset", dataset.dataset_id, "failed", seconds, error=message) for dataset in group.datasets]
-    fleet_seconds = time.perf_counter() - start
+    fleet_seconds = time.perf_counter() - start + earlier  # the earlier attempts' up to the checkpoint resumed from
     seconds = fleet_seconds / len(group.datasets)  # each dataset's share, as for the runs of a fleet
     outcomes = []
     for k, (folder, dataset, summary) in enumerate(zip(folders, group.datasets, summaries, strict=True)):
@@ -230,7 +230,7 @@ def _start_from_sources(fleet: Fleet, sources: list[Path], train_timesteps: int)
 
 def _collect_fleet(
     group: DatasetGroup, folders: list[Path], checkpoint_dir: Path, sources: list[Path] | None = None
-) -> list[dict[str, Any]]:
+) -> tuple[list[dict[str, Any]], float]:
     first = group.datasets[0]
     _, kwargs = model_kwargs(first.hyperparams)
     fleet = Fleet(
@@ -272,4 +272,4 @@ def _collect_fleet(
                 shutil.copytree(sources[member] / "tb", folder / "tb", dirs_exist_ok=True)
         summaries.append({"n_steps": len(dataset), "n_episodes": dataset.metadata["n_episodes"]})
     fleet.close()
-    return summaries
+    return summaries, fleet.seconds_before

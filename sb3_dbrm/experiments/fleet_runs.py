@@ -195,13 +195,14 @@ def _execute_held(group: FleetGroup, root: str, start: float) -> list[Outcome]:
             wipe(folder)  # what a killed attempt left
             atomic_write_json(folder / CONFIG_FILE, run.to_dict())
     try:
-        summaries = _train_fleet(group, root, folders, checkpoint_dir)
+        summaries, earlier = _train_fleet(group, root, folders, checkpoint_dir)
     except Exception as error:
         for folder in folders:
             atomic_write_bytes(folder / "error.txt", traceback.format_exc().encode())
         message = f"{type(error).__name__}: {error}"
         return [Outcome("run", run.run_id, "failed", time.perf_counter() - start, error=message) for run in group.runs]
-    fleet_seconds = time.perf_counter() - start
+    # this attempt's wall clock and the earlier attempts' up to the checkpoint it resumed from
+    fleet_seconds = time.perf_counter() - start + earlier
     # each run's share of the fleet's wall clock, so that a sweep's runs sum to the time it took, not K times it
     seconds = fleet_seconds / len(group.runs)
     outcomes = []
@@ -216,7 +217,9 @@ def _execute_held(group: FleetGroup, root: str, start: float) -> list[Outcome]:
     return outcomes
 
 
-def _train_fleet(group: FleetGroup, root: str, folders: list[Path], checkpoint_dir: Path) -> list[dict[str, Any]]:
+def _train_fleet(
+    group: FleetGroup, root: str, folders: list[Path], checkpoint_dir: Path
+) -> tuple[list[dict[str, Any]], float]:
     first = group.runs[0]
     _, kwargs = model_kwargs({key: value for key, value in first.hyperparams.items() if key not in group.vary})
     fleet = Fleet(
@@ -270,4 +273,4 @@ def _train_fleet(group: FleetGroup, root: str, folders: list[Path], checkpoint_d
         write_csv(rows, folder / "results.csv")
         summaries.append({key: rows[-1][key] for key in ("timestep", "mc_return", "ci_low", "ci_high")})
     fleet.close()
-    return summaries
+    return summaries, fleet.seconds_before

@@ -264,6 +264,7 @@ def _act(
             env.set_state(state["env"])
             for rng, rng_state in zip(rngs, state["rngs"], strict=True):
                 rng.bit_generator.state = rng_state
+            fleet.seconds_before = float(state.get("seconds", 0.0))  # the learning's seconds included
     if step == 0:
         observations = env.reset()
     bar = None
@@ -291,9 +292,10 @@ def _act(
                     "observations": observations,
                     "env": env.get_state(),
                     "rngs": [rng.bit_generator.state for rng in rngs],
+                    "seconds": fleet.elapsed_seconds,
                 }
                 _atomic_save(state, checkpoint)
-                write_progress(checkpoint.parent, "acting", step, n_steps)
+                write_progress(checkpoint.parent, "acting", step, n_steps, state["seconds"])
             if bar is not None:
                 bar.update(1)
     finally:

@@ -149,6 +149,9 @@ class Fleet:
         backprop: bool = True,
         **hyperparams: Any,
     ) -> None:
+        self._made_at = time.perf_counter()
+        # wall-clock seconds of the work before this process: what the checkpoint it resumed from had recorded
+        self.seconds_before = 0.0
         self.backprop = bool(backprop)
         integer = isinstance(max_episode_steps, (int, np.integer)) and not isinstance(max_episode_steps, bool)
         if max_episode_steps is not None and (not integer or max_episode_steps < 1):
@@ -836,6 +839,11 @@ class Fleet:
 
     # ------------------------------------------------------------------ checkpoints
 
+    @property
+    def elapsed_seconds(self) -> float:
+        """Wall-clock seconds of this fleet's work: since it was made, plus those of the attempts it resumed from."""
+        return self.seconds_before + time.perf_counter() - self._made_at
+
     def fingerprint(self) -> str:
         """A digest of what defines the fleet (algorithm, env, members, hyperparameters): a checkpoint must match it."""
         described = {
@@ -878,6 +886,7 @@ class Fleet:
             "terminations": self.terminations,
             "evaluation": self._evaluation_state,
             "second_noise": None if self._second_noise is None else self._second_noise.get_state(),
+            "seconds": self.elapsed_seconds,
         }
         if self.mode == "online":
             state["env"] = self.env.get_state()
@@ -895,7 +904,8 @@ class Fleet:
         finally:
             if tmp.exists():
                 tmp.unlink()
-        write_progress(folder, self.mode, self.num_timesteps, self._total)  # what a plan reads, without the buffers
+        # what a plan reads, without the buffers
+        write_progress(folder, self.mode, self.num_timesteps, self._total, state["seconds"])
         return path
 
     @property
@@ -936,6 +946,7 @@ class Fleet:
         self.logs.load_state_dict(state["logs"])
         self._train_stats, self._train_stats_count, self._dqn_residual, self._dqn_residual_count = state["train_stats"]
         self.terminations = state["terminations"]
+        self.seconds_before = float(state.get("seconds", 0.0))  # 0 in a checkpoint written before it was kept
         if evaluation is not None:
             evaluation.eval_timesteps = list(state["evaluation"]["eval_timesteps"])
             evaluation.evaluations = state["evaluation"]["evaluations"]

@@ -22,11 +22,14 @@ class Progress:
     :param phase: one of :data:`PHASES`
     :param done: steps done (env steps, gradient steps offline), each member's
     :param total: the phase's steps
+    :param seconds: wall-clock seconds of the work up to the checkpoint, the attempts it resumed from included
+        (0 where a checkpoint did not record them)
     """
 
     phase: str
     done: int
     total: int
+    seconds: float = 0.0
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -42,7 +45,7 @@ def atomic_write(path: Path, data: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def write_progress(folder: str | os.PathLike, phase: str, done: int, total: int) -> None:
+def write_progress(folder: str | os.PathLike, phase: str, done: int, total: int, seconds: float = 0.0) -> None:
     """
     Record the steps done of the phase checkpointed in ``folder``.
 
@@ -50,10 +53,11 @@ def write_progress(folder: str | os.PathLike, phase: str, done: int, total: int)
     :param phase: one of :data:`PHASES`
     :param done: steps done
     :param total: the phase's steps
+    :param seconds: wall-clock seconds of the work up to this checkpoint, earlier attempts' included
     """
     if phase not in PHASES:
         raise ValueError(f"`phase` must be one of {PHASES} (got {phase!r})")
-    text = json.dumps({"phase": phase, "done": int(done), "total": int(total)})
+    text = json.dumps({"phase": phase, "done": int(done), "total": int(total), "seconds": round(float(seconds), 3)})
     atomic_write(Path(folder) / PROGRESS_FILE, text.encode())
 
 
@@ -66,7 +70,8 @@ def read_progress(folder: str | os.PathLike) -> Progress | None:
     """
     try:
         value = json.loads((Path(folder) / PROGRESS_FILE).read_text())
-        progress = Progress(str(value["phase"]), int(value["done"]), int(value["total"]))
+        seconds = float(value.get("seconds", 0.0))
+        progress = Progress(str(value["phase"]), int(value["done"]), int(value["total"]), seconds)
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return progress if progress.phase in PHASES else None
