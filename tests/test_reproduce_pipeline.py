@@ -536,3 +536,51 @@ def test_the_sweeps_of_an_invocation_are_planned_together():
     together = max(p.finish for p in plans.values())
     assert max(offline.seconds, pnorm.seconds) < together < 0.95 * (offline.seconds + pnorm.seconds)
     assert "done after" in plan_text(list(plans.values()), ["offline", "pnorm"], 2, "fleet")
+
+
+# ---- --env: a section finished environment by environment ------------------------------------------------------
+
+
+def test_env_trains_only_the_runs_of_its_environments(tmp_path, monkeypatch, capsys):
+    # a sitting too short for a section trains one env's runs; the report counts every run of the section
+    _fake_sweeps(monkeypatch)
+    runs = profile_spec("onpolicy", "smoke").runs  # 2 algos x 3 envs x 2 seeds
+    out_folder = str(tmp_path)
+    assert main(["onpolicy", "--profile", "smoke", "--out", out_folder, "--env", "Acrobot-v1", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert _plan_row(out, "onpolicy")[2] == "0 of 4" and "--env: only the runs of Acrobot-v1 are planned" in out
+    trained = {path.parent.name for path in (tmp_path / "runs" / "onpolicy").glob("*/done.json")}
+    assert trained == {run.run_id for run in runs if run.env_id == "Acrobot-v1"}
+    assert "4 of 12 runs done: On-policy (Fig. 4.1) (no verdicts yet)" in out
+    assert "--env Acrobot-v1`" in (tmp_path / "REPORT.md").read_text()
+    # the other two envs in the next sitting: the section is complete, its verdicts given
+    argv = ["onpolicy", "--profile", "smoke", "--out", out_folder, "--env", "CartPole-v1", "--env", "MountainCar-v0"]
+    assert main([*argv, "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert _plan_row(out, "onpolicy")[2] == "0 of 8" and "runs done: On-policy" not in out
+    assert len(list((tmp_path / "runs" / "onpolicy").glob("*/done.json"))) == 12
+
+
+def test_env_plans_only_the_datasets_of_its_environments(tmp_path):
+    spec = profile_spec("offline", "smoke")
+    full = {p.sweep: p for p in plan(["offline"], "smoke", tmp_path, 1, "fleet")}["offline"]
+    envs = {dataset.env_id for dataset in spec.datasets}
+    assert len(envs) > 1
+    for env_id in envs:
+        cut = {p.sweep: p for p in plan(["offline"], "smoke", tmp_path, 1, "fleet", envs=[env_id])}["offline"]
+        assert cut.n_runs == sum(run.env_id == env_id for run in spec.runs) < full.n_runs
+        assert cut.n_datasets == sum(dataset.env_id == env_id for dataset in spec.datasets) < full.n_datasets
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--env", "Pendulum-v1"], "argument --env: Pendulum-v1 is not an environment of onpolicy (choose from CartPole-v1,"),
+        (["--env", "CartPole-v1", "--report-only"], "--env picks the runs to train, and --report-only trains nothing"),
+    ],
+)
+def test_a_bad_env_is_refused_before_anything_runs(extra, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as error:
+        main(["onpolicy", "--profile", "smoke", "--out", str(tmp_path / "out"), *extra])
+    assert error.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "REPORT.md").exists() and not (tmp_path / "out" / "runs").exists()

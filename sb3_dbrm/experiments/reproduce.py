@@ -17,7 +17,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable
 from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from importlib import resources
@@ -205,6 +205,32 @@ def profile_spec(experiment: str, profile: str) -> SweepSpec:
             node = node[key]
         node[last] = value
     return parse_spec(raw)
+
+
+def only_envs(spec: SweepSpec, envs: Collection[str] | None) -> SweepSpec:
+    """
+    A sweep cut down to the runs (and datasets) of some environments.
+
+    :param spec: the sweep
+    :param envs: environment ids (``None``: all)
+    :return: the sweep with only those runs
+    """
+    if envs is None:
+        return spec
+    runs = [run for run in spec.runs if run.env_id in envs]
+    return replace(spec, runs=runs, datasets=[dataset for dataset in spec.datasets if dataset.env_id in envs])
+
+
+def experiment_envs(experiments: Iterable[str], profile: str) -> list[str]:
+    """
+    The environments the runs of some experiments train on, in the order of their specs.
+
+    :param experiments: names from :data:`EXPERIMENTS`
+    :param profile: the profile
+    :return: the environment ids
+    """
+    names = [name for experiment in experiments for name in experiment_sweeps(experiment)]
+    return list(dict.fromkeys(run.env_id for name in names for run in profile_spec(name, profile).runs))
 
 
 def _describe_spec(spec: SweepSpec, raw: dict[str, Any]) -> str:
@@ -631,6 +657,7 @@ def plan(
     engine: str,
     speed: float = 1.0,
     online_speed: float | None = None,
+    envs: Collection[str] | None = None,
 ) -> list[SweepPlan]:
     """
     What the reproduction will run: each sweep of the experiments once, under the first experiment that needs it.
@@ -642,6 +669,7 @@ def plan(
     :param engine: ``fleet`` or ``sb3``
     :param speed: this machine's speed now relative to the measured rates' (offline training's times are divided by it)
     :param online_speed: the same for online learning and collecting (``None``: ``speed``)
+    :param envs: plan only the runs of these environments (``None``: all), as ``--env`` trains
     :return: one plan per sweep, in the order they run
     """
     first: dict[str, str] = {}
@@ -651,7 +679,7 @@ def plan(
     root, record = Path(out) / "runs", Record.read(out)
     plans: list[SweepPlan] = []
     for name, experiment in first.items():
-        spec = profile_spec(name, profile)
+        spec = only_envs(profile_spec(name, profile), envs)
         before = [dataset for earlier in plans for dataset in earlier.fleet_datasets]
         finished = record.finished(spec)
         plans.append(plan_sweep(experiment, spec, root, workers, engine, finished, before, speed, online_speed))
@@ -801,6 +829,7 @@ class Reproduction:
     :param address: Ray cluster address
     :param engine: ``fleet`` or ``sb3``
     :param train: run the sweeps' unfinished runs; ``False`` reports on the runs finished so far, training nothing
+    :param envs: train only the runs of these environments (``None``: all); the report covers every run finished
 
     The runs finished are those done under ``out/runs`` and those of the output folder's record
     (:mod:`~sb3_dbrm.experiments.record`: ``results.csv`` and the files beside it, committed where the run folders
@@ -816,9 +845,11 @@ class Reproduction:
         address: str | None = None,
         engine: str = DEFAULT_ENGINE,
         train: bool = True,
+        envs: Collection[str] | None = None,
     ):
         self.out, self.profile, self.workers, self.executor, self.address = out, profile, workers, executor, address
         self.engine, self.train = engine, train
+        self.envs = None if envs is None else set(envs)
         self.root = out / "runs"
         self.done: dict[str, tuple[int, int]] = {}  # sweep -> (finished runs, runs)
         self.finished: dict[str, set[str]] = {}  # sweep -> the run ids finished (in folders or in the record)
@@ -886,7 +917,7 @@ class Reproduction:
             return
         specs = [self._prepare(name) for name in names]
         todo = [
-            replace(spec, runs=[run for run in spec.runs if run.run_id not in self.recorded[name]])
+            only_envs(replace(spec, runs=[run for run in spec.runs if run.run_id not in self.recorded[name]]), self.envs)
             for name, spec in zip(names, specs, strict=True)
         ]
         reports = self._train(names, todo)
@@ -1236,6 +1267,7 @@ def reproduce(
     engine: str = DEFAULT_ENGINE,
     train: bool = True,
     progress: bool = True,
+    envs: Collection[str] | None = None,
 ) -> list:
     """
     Run the experiments and write ``REPORT.md``, the figures and ``results.csv`` (every evaluation) to ``out``.
@@ -1253,6 +1285,8 @@ def reproduce(
     :param train: run what is unfinished first; ``False`` reports on the runs finished so far, training nothing
     :param progress: show a progress bar per experiment (runs done of its runs), the running sweep's, and a line
         per finished task, on stderr (a terminal redraws them; other output gets the lines, then the bars once)
+    :param envs: train only the runs of these environments (``None``: all): a sitting too short for a section can
+        finish it env by env; the report covers every run finished, a section with runs left saying how many
     :return: the sections (:class:`~sb3_dbrm.reports.sections.Section`), in order, with their claims' verdicts
     """
     from sb3_dbrm.reports.thesis import write_report
@@ -1260,7 +1294,7 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    job = Reproduction(out, profile, workers, executor, address, engine, train)
+    job = Reproduction(out, profile, workers, executor, address, engine, train, envs)
     console = Console(stderr=True, quiet=not progress, soft_wrap=True)
     columns = (TextColumn("{task.description:<8}"), BarColumn(), MofNCompleteColumn(), TextColumn("runs"))
     with Progress(*columns, TimeElapsedColumn(), console=console, disable=not progress) as job.display:
@@ -1273,6 +1307,7 @@ def reproduce(
     total = time.perf_counter() - start
     job.write_record()
     flags = f" --workers {workers} --engine {engine}" + ("" if train else " --report-only")
+    flags += "".join(f" --env {env_id}" for env_id in envs or ())
     others = [experiment for experiment in EXPERIMENTS if experiment not in experiments]
     lines = [
         f"# Reproduction of the thesis's experiments: profile `{profile}`",
@@ -1320,6 +1355,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"fleet or sb3 (default: {DEFAULT_ENGINE})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars nor per-run lines")
     parser.add_argument(
+        "--env",
+        action="append",
+        default=None,
+        metavar="ENV_ID",
+        help="train only the runs of this environment (repeat for several); the report covers every run finished",
+    )
+    parser.add_argument(
         "--report-only",
         action="store_true",
         help="train nothing: write the report from the runs finished so far (a section whose runs are not all done"
@@ -1328,6 +1370,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.address is not None and args.executor != "ray":
         parser.error("--address is for --executor ray")
+    if args.env is not None and args.report_only:
+        parser.error("--env picks the runs to train, and --report-only trains nothing: give one of them")
     if args.out is None:
         try:
             args.out = output_folder(f"results/{args.profile}")
@@ -1343,13 +1387,24 @@ def main(argv: list[str] | None = None) -> int:
         for experiment in experiments:  # every spec is checked before anything runs
             for name in experiment_sweeps(experiment):
                 profile_spec(name, args.profile)
-        plans = plan(experiments, args.profile, args.out, args.workers, args.engine)
+        envs = None if args.env is None else list(dict.fromkeys(args.env))
+        if envs is not None:
+            known = experiment_envs(experiments, args.profile)
+            unknown = [env_id for env_id in envs if env_id not in known]
+            if unknown:
+                parser.error(
+                    f"argument --env: {', '.join(unknown)} is not an environment of {' '.join(experiments)}"
+                    f" (choose from {', '.join(known) or 'none: these experiments have no runs'})"
+                )
+        plans = plan(experiments, args.profile, args.out, args.workers, args.engine, envs=envs)
         speed = None
         if not args.report_only and sum(p.seconds for p in plans) > SPEED_CHECK_ABOVE:
             speed = measure_speed(FLEET_OFFLINE_RATE[SPEED_MEMBERS], online_reference=FLEET_ONLINE_RATE[SPEED_MEMBERS])
             factors = (speed.factor, speed.online_factor)
-            plans = plan(experiments, args.profile, args.out, args.workers, args.engine, *factors)
+            plans = plan(experiments, args.profile, args.out, args.workers, args.engine, *factors, envs=envs)
         print(plan_text(plans, experiments, args.workers, args.engine, speed))
+        if envs is not None:
+            print(f"--env: only the runs of {', '.join(envs)} are planned and trained; the report covers every run done")
         if args.report_only:
             print("--report-only: nothing is trained; the report covers the runs done")
         sys.stdout.flush()
@@ -1363,6 +1418,7 @@ def main(argv: list[str] | None = None) -> int:
             args.engine,
             train=not args.report_only,
             progress=not args.no_progress,
+            envs=envs,
         )
     except SpecError as error:
         print(f"error: {error}", file=sys.stderr)
