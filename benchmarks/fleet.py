@@ -150,7 +150,7 @@ def batched_product_rate(layer_sizes: list[int], rows: int, k: int, repeats: int
 
 def thesis_compute() -> tuple[int, int]:
     """Agent-steps (online runs and dataset collection) and gradient steps (offline runs) of the thesis profile."""
-    from sb3_dbrm.experiments.reproduce import SPEC_FILES, profile_spec
+    from sb3_dbrm.experiments.profiles import SPEC_FILES, profile_spec
 
     agent_steps = gradient_steps = 0
     datasets: dict[str, int] = {}

@@ -286,7 +286,7 @@ def test_a_trained_collector_starts_from_the_collector_of_the_same_learning(tmp_
 
 
 def test_the_thesis_exploration_buffers_start_from_the_off_policy_collectors() -> None:
-    from sb3_dbrm.experiments.reproduce import profile_spec
+    from sb3_dbrm.experiments.profiles import profile_spec
 
     for profile in ("thesis", "quick"):
         offline = {dataset.dataset_id for dataset in profile_spec("offline", profile).datasets}

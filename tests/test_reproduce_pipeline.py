@@ -14,20 +14,10 @@ import pytest
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
 from sb3_dbrm.experiments import reproduce as reproduce_module
+from sb3_dbrm.experiments.plan import FLEET_OFFLINE_RATE, FLEET_ONLINE_RATE, SB3_ONLINE_RATE, fleet_rate, plan, plan_text
+from sb3_dbrm.experiments.profiles import EXPERIMENTS, profile_spec
 from sb3_dbrm.experiments.record import Record
-from sb3_dbrm.experiments.reproduce import (
-    EXPERIMENTS,
-    FLEET_OFFLINE_RATE,
-    FLEET_ONLINE_RATE,
-    SB3_ONLINE_RATE,
-    Reproduction,
-    fleet_rate,
-    main,
-    plan,
-    plan_text,
-    profile_spec,
-    reproduce,
-)
+from sb3_dbrm.experiments.reproduce import Reproduction, main, reproduce
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.runs import Outcome, run_folder
 from sb3_dbrm.experiments.spec import RunConfig
@@ -456,7 +446,7 @@ def test_the_pnorm_section_says_what_it_covers_of_the_thesis_before_and_after_it
 def test_the_plan_counts_what_the_fleets_checkpoints_hold(tmp_path):
     from sb3_dbrm.experiments.fleet_datasets import group_datasets
     from sb3_dbrm.experiments.fleet_runs import group_runs
-    from sb3_dbrm.experiments.reproduce import plan_sweep
+    from sb3_dbrm.experiments.plan import plan_sweep
     from sb3_dbrm.fleet.progress import write_progress
 
     spec, root = profile_spec("offline", "smoke"), tmp_path / "runs"
@@ -485,7 +475,7 @@ def test_the_plan_counts_what_the_fleets_checkpoints_hold(tmp_path):
 
 def test_the_plan_of_a_collection_in_its_acting_phase_counts_its_learning_done(tmp_path):
     from sb3_dbrm.experiments.fleet_datasets import group_datasets
-    from sb3_dbrm.experiments.reproduce import online_updates, plan_sweep
+    from sb3_dbrm.experiments.plan import online_updates, plan_sweep
     from sb3_dbrm.fleet.progress import write_progress
 
     spec, root = profile_spec("pnorm", "smoke"), tmp_path / "runs"
@@ -502,7 +492,7 @@ def test_the_plan_of_a_collection_in_its_acting_phase_counts_its_learning_done(t
 
 
 def test_the_planned_time_is_the_runners_schedule():
-    from sb3_dbrm.experiments.reproduce import PlannedTask, schedule
+    from sb3_dbrm.experiments.plan import PlannedTask, schedule
 
     def training(seconds: float, size: int, number: int, *needs: str) -> PlannedTask:
         return PlannedTask(seconds, (1, -size, number), frozenset(needs))

@@ -1,7 +1,7 @@
 """
 This machine's speed now, against the rates the planned compute was measured at.
 
-The planned compute (:mod:`sb3_dbrm.experiments.reproduce`) counts steps at rates measured once, on one day; the same
+The planned compute (:mod:`sb3_dbrm.experiments.plan`) counts steps at rates measured once, on one day; the same
 2-core machine has run 2 to 6 times slower on other days (a shared host), and other jobs slow it further. Before a
 long reproduction, :func:`measure_speed` times what its work is, a fleet's DBRM update offline and its steps
 learning online (K = 8, CartPole, the thesis settings, one torch thread, a few seconds), and the plan divides the
@@ -21,7 +21,7 @@ from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 from sb3_dbrm.offline.dataset import TransitionDataset
 
 # the fleet measured: its size and env, and the offline rate measured with the planned rates
-# (reproduce.FLEET_OFFLINE_RATE[8], member-updates per second)
+# (plan.FLEET_OFFLINE_RATE[8], member-updates per second)
 SPEED_MEMBERS = 8
 SPEED_ENV = "CartPole-v1"
 

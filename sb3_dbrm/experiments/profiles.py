@@ -1,0 +1,179 @@
+"""
+The thesis's experiments as sweeps: the shipped specs, resized by a profile (``thesis``, ``quick``, ``smoke``).
+"""
+
+import inspect
+import json
+from collections.abc import Collection, Iterable
+from dataclasses import replace
+from importlib import resources
+from typing import Any
+
+import yaml
+
+from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SweepSpec, parse_spec
+
+EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
+SPEC_FILES = {
+    "onpolicy": "onpolicy.yml",
+    "noise": "mountaincar_noise.yml",
+    # the noise sweep's other envs (beyond the thesis), with DSBRM as the third arm as on MountainCar
+    "noise_envs": "noise_envs.yml",
+    "offline": "offline.yml",
+    "pnorm": "pnorm_offline.yml",
+    # the factor study (beyond the thesis) runs five sweeps: β, timeouts terminal and hypotheses H1 to H3
+    "factors": "factors_residual_weight.yml",
+    "timeouts": "factors_timeouts.yml",
+    "time_limit": "factors_time_limit.yml",
+    "exploration": "factors_exploration.yml",
+    "deepq_head": "factors_deepq_head.yml",
+}
+# What each experiment needs run first
+NEEDS = {
+    "noise": ("noise", "noise_envs"),
+    "offline": ("onpolicy",),
+    "drift": ("onpolicy", "offline"),
+    "factors": ("onpolicy", "factors", "timeouts", "time_limit", "exploration", "deepq_head"),
+}
+FACTOR_SEEDS = [0, 1]
+
+
+def experiment_sweeps(experiment: str) -> list[str]:
+    """
+    The sweeps an experiment's section reads (keys of :data:`SPEC_FILES`), in the order they run.
+
+    :param experiment: one of :data:`EXPERIMENTS`
+    :return: the sweeps (none for the tabular chain MDP)
+    """
+    return list(dict.fromkeys(name for name in (*NEEDS.get(experiment, ()), experiment) if name in SPEC_FILES))
+
+
+QUICK_SEEDS = [0, 1, 2]
+# Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped: 10 seeds,
+# on-policy 30k (CartPole) / 60k steps, off-policy 1.875M transitions and gradient steps, p-norm 2.5M.
+PROFILES: dict[str, dict[str, dict[str, Any]]] = {
+    "thesis": {},
+    # The thesis's run lengths with 3 seeds (about 1.5 hours on 2 cores): on-policy 30k (CartPole) / 60k steps,
+    # off-policy on 60k-transition datasets, p-norm 60k gradient steps on a 30k exploration buffer;
+    # the factor study on 2 seeds.
+    "quick": {
+        **{name: {"grid.seed": FACTOR_SEEDS} for name in ("factors", "timeouts", "time_limit", "exploration", "deepq_head")},
+        "onpolicy": {"grid.seed": QUICK_SEEDS},
+        # noise 0 included: DSBRM has no on-policy run to reuse (for DQN and DBRM these repeat the on-policy ones)
+        "noise": {"grid.seed": QUICK_SEEDS, "grid.noise_level": [0.0, 0.2, 0.4]},
+        "noise_envs": {
+            "grid.seed": QUICK_SEEDS,
+            "grid.env": ["CartPole-v1"],
+            "n_timesteps": {"CartPole-v1": 30_000},
+            "grid.noise_level": [0.0, 0.2, 0.4],
+        },
+        "offline": {"n_timesteps": 60_000, "grid.seed": QUICK_SEEDS, "dataset.n_steps": 60_000},
+        "pnorm": {
+            "n_timesteps": 60_000,
+            "grid.seed": QUICK_SEEDS,
+            "dataset.train_timesteps": 60_000,
+            "dataset.n_steps": 30_000,
+        },
+    },
+    # for tests: the whole pipeline in a few minutes
+    "smoke": {
+        name: {"n_timesteps": 300, "n_evals": 3, "eval_episodes": 3, "grid.seed": [0, 1], **extra}
+        for name, extra in {
+            "onpolicy": {"hyperparams.dqn.learning_starts": 100, "hyperparams.dbrm.learning_starts": 100},
+            "factors": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
+            "timeouts": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
+            **{
+                name: {"grid.env": ["MountainCar-v0"], **{f"hyperparams.{algo}.learning_starts": 100 for algo in algos}}
+                for name, algos in {
+                    "time_limit": ("dqn", "dbrm"),
+                    "exploration": ("dqn", "dbrm"),
+                    "deepq_head": ("double_dqn", "dbrm"),
+                }.items()
+            },
+            # with its own noise-0 runs: the test of the noise section needs no on-policy sweep
+            "noise": {
+                "grid.noise_level": [0.0, 0.4],
+                "hyperparams.dqn.learning_starts": 100,
+                "hyperparams.dbrm.learning_starts": 100,
+                "hyperparams.dsbrm.learning_starts": 100,
+            },
+            "noise_envs": {
+                "grid.env": ["CartPole-v1"],
+                "grid.noise_level": [0.0, 0.4],
+                **{f"hyperparams.{algo}.learning_starts": 100 for algo in ("dqn", "dbrm", "dsbrm")},
+            },
+            "offline": {"dataset.n_steps": 300, "dataset.hyperparams.learning_starts": 100},
+            "pnorm": {
+                "grid.env": ["Acrobot-v1"],  # the env of the claim
+                "dataset.n_steps": 300,
+                "dataset.train_timesteps": 300,
+                "dataset.hyperparams.learning_starts": 100,
+            },
+        }.items()
+    },
+}
+
+
+def shipped_spec(experiment: str) -> dict[str, Any]:
+    """The shipped spec of an experiment, as a mapping."""
+    text = resources.files("sb3_dbrm.experiments").joinpath("specs", SPEC_FILES[experiment]).read_text()
+    return yaml.safe_load(text)
+
+
+def profile_spec(experiment: str, profile: str) -> SweepSpec:
+    """
+    The experiment's spec resized by the profile.
+
+    :param experiment: one of the sweep experiments (``onpolicy``, ``noise``, ``offline``, ``pnorm``)
+    :param profile: ``quick``, ``thesis`` or ``smoke``
+    :return: the parsed spec
+    """
+    raw = json.loads(json.dumps(shipped_spec(experiment)))  # a deep copy that also undoes YAML's shared anchors
+    for dotted, value in PROFILES[profile].get(experiment, {}).items():
+        *parents, last = dotted.split(".")
+        node = raw
+        for key in parents:
+            if not isinstance(node.get(key), dict):
+                node[key] = {}
+            node = node[key]
+        node[last] = value
+    return parse_spec(raw)
+
+
+def only_envs(spec: SweepSpec, envs: Collection[str] | None) -> SweepSpec:
+    """
+    A sweep cut down to the runs (and datasets) of some environments.
+
+    :param spec: the sweep
+    :param envs: environment ids (``None``: all)
+    :return: the sweep with only those runs
+    """
+    if envs is None:
+        return spec
+    runs = [run for run in spec.runs if run.env_id in envs]
+    return replace(spec, runs=runs, datasets=[dataset for dataset in spec.datasets if dataset.env_id in envs])
+
+
+def experiment_envs(experiments: Iterable[str], profile: str) -> list[str]:
+    """
+    The environments the runs of some experiments train on, in the order of their specs.
+
+    :param experiments: names from :data:`EXPERIMENTS`
+    :param profile: the profile
+    :return: the environment ids
+    """
+    names = [name for experiment in experiments for name in experiment_sweeps(experiment)]
+    return list(dict.fromkeys(run.env_id for name in names for run in profile_spec(name, profile).runs))
+
+
+def hyperparameter(run: RunConfig | DatasetConfig, key: str) -> Any:
+    """
+    A run's (or a dataset's collector's) hyperparameter: the spec's value, else the default of its algorithm.
+
+    :param run: the run or dataset
+    :param key: the constructor's keyword
+    :return: the value
+    """
+    if key in run.hyperparams:
+        return run.hyperparams[key]
+    return inspect.signature(ALGORITHMS[run.algo]).parameters[key].default
