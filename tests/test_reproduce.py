@@ -476,3 +476,31 @@ def test_factor_claims_are_underpowered_below_ten_seeds():
     few = [frame[frame["seed"] < 3] for frame in (onpolicy, *factors)]
     verdicts = factor_claims(factor_frame(few[0], few[1:]))
     assert len(verdicts) == 12 and {verdict.verdict for verdict in verdicts} == {UNDERPOWERED}
+
+
+def test_the_pnorm_section_tells_seeds_failing_at_every_p_from_those_failing_at_some(tmp_path):
+    # seeds 0 and 1 fail at every p, seed 2 at p = 2 only; the others learn at every p
+    finals = {(seed, p): -120.0 for seed in range(SEEDS) for p in (2, 6, 10)}
+    finals.update({(0, p): -500.0 for p in (2, 6, 10)} | {(1, p): -480.0 for p in (2, 6, 10)} | {(2, 2): -450.0})
+    rows = [
+        dict(
+            run_id=f"{seed}_{p}",
+            algo="pnorm_dbrm",
+            env="Acrobot-v1",
+            seed=seed,
+            p=p,
+            timestep=t,
+            mc_return=value * t,
+            loss=0.1,
+            bellman_residual=0.1,
+            q0=-50.0 - p,
+            mc0=-60.0,
+        )
+        for (seed, p), value in finals.items()
+        for t in (0, 1)
+    ]
+    section = thesis.pnorm_section(pd.DataFrame(rows), tmp_path)
+    table = section.markdown.split("**Acrobot-v1**, final MC return per seed", 1)[1]
+    assert "| seed | p = 2 | p = 6 | p = 10 |" in table
+    assert "| 2 | -450.0 (-52.0 / -60.0) | -120.0 (-56.0 / -60.0) | -120.0 (-60.0 / -60.0) |" in table
+    assert f"Below -400 at every p: seeds 0, 1; at some p only: seeds 2 (p = 2) ({SEEDS} seeds)." in table

@@ -201,6 +201,52 @@ def pnorm_scope(n_updates: int, n_runs: int, n_long: int) -> str:
     )
 
 
+def per_seed_table(frame: pd.DataFrame, env: str, by: str = "p") -> str:
+    """
+    One env's final returns seed by seed, a column per value of ``by``, with each run's Q and MC return at the
+    initial states where recorded; and, for an env with a breakdown line, which seeds fail at every value and
+    which at some only: whether the seed (its dataset and initialization) or ``by`` decides.
+
+    :param frame: tidy results
+    :param env: the env
+    :param by: the column that varies across each seed's runs
+    :return: the markdown
+    """
+    rows = final_rows(frame[frame["env"] == env])
+    rows = rows.reindex(columns=[*rows.columns, *{"q0", "mc0"}.difference(rows.columns)])
+    values = sorted(rows[by].unique())
+    lines = [
+        f"**{env}**, final MC return per seed (q0 / mc0: Q and MC return at the initial states)\n",
+        "| seed | " + " | ".join(f"{by} = {value:g}" for value in values) + " |",
+        "|---:|" + "---|" * len(values),
+    ]
+    failing: dict[int, list[float]] = {}
+    threshold = BREAKDOWN.get(env)
+    for seed, group in rows.groupby("seed", sort=True):
+        cells = []
+        for value in values:
+            run = group[group[by] == value]
+            if run.empty:
+                cells.append("")
+                continue
+            ret, q0, mc0 = (float(run[column].iloc[0]) for column in ("mc_return", "q0", "mc0"))
+            cells.append(f"{ret:.1f}" + ("" if np.isnan(q0) else f" ({q0:.1f} / {mc0:.1f})"))
+            if threshold is not None and ret < threshold:
+                failing.setdefault(int(seed), []).append(value)
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    if threshold is not None:
+        every = ", ".join(str(seed) for seed, failed in failing.items() if len(failed) == len(values))
+        some = {seed: failed for seed, failed in failing.items() if len(failed) < len(values)}
+        some_text = ", ".join(f"{seed} ({by} = {', '.join(f'{v:g}' for v in failed)})" for seed, failed in some.items())
+        text += (
+            f"\nBelow {threshold:g} at every {by}: {'seeds ' + every if every else 'no seed'}; at some {by} only: "
+            f"{'seeds ' + some_text if some_text else 'no seed'} "
+            f"({rows['seed'].nunique()} seeds).\n"
+        )
+    return text
+
+
 def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.5 / B.1: PNormDBRM with several p on the exploration buffer."""
     learning_figure(
@@ -229,7 +275,9 @@ def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
     finals = final_rows(frame)
     top = finals["p"] == finals["p"].max()
     scope = pnorm_scope(int(frame["timestep"].max()), len(finals), int(top.sum()))
-    return Section(TITLES["pnorm"], "fig4_5_pnorm.png", scope + "\n\n" + final_table(frame, ("env", "p")), claims)
+    seeds = "\n".join(per_seed_table(frame, env) for env in _envs(frame))
+    markdown = scope + "\n\n" + final_table(frame, ("env", "p")) + "\n" + seeds
+    return Section(TITLES["pnorm"], "fig4_5_pnorm.png", markdown, claims)
 
 
 def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Section:
