@@ -2,6 +2,7 @@
 
     python benchmarks/seed_or_dataset.py [--datasets results/thesis/runs/datasets] [--pairs 0:1 2:4 3:5 7:6 9:8]
         [--p 2] [--gradient-steps 1000000] [--eval-every 250000] [--out results/thesis/seed_or_dataset.csv]
+        [--checkpoint-dir DIR]
 
 In the thesis profile's p-norm study (``reproduce pnorm --profile thesis``) every seed has its own exploration
 buffer (its DQN collector, trained 1.875M steps, acting 60% at random for 2.5M transitions), and p = 2, 6 and 10
@@ -13,16 +14,16 @@ should repeat the study's outcome), one fleet, PNormDBRM at the thesis settings 
 thesis's protocol every 250 000 steps. It prints, per run, the final return and whether it is below ``FAILS``,
 and Fisher's exact test of the swapped runs' outcomes against the outcome of the dataset's seed and against that
 of the initialization's seed. It needs the study's datasets, which live under the thesis run's folder, not in a
-clone.
+clone. With ``--checkpoint-dir`` it checkpoints at each evaluation and resumes from there.
 """
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch as th
 from scipy.stats import fisher_exact
 
 from sb3_dbrm.common.diagnostics import value_calibration
@@ -71,6 +72,7 @@ def main() -> None:
     parser.add_argument("--gradient-steps", type=int, default=1_000_000)
     parser.add_argument("--eval-every", type=int, default=EVAL_EVERY)
     parser.add_argument("--out", type=Path, default=Path("results/thesis/seed_or_dataset.csv"))
+    parser.add_argument("--checkpoint-dir", type=Path, default=None, help="resume from the checkpoint kept there")
     args = parser.parse_args()
     if args.eval_every < 1 or args.gradient_steps < args.eval_every or args.gradient_steps % args.eval_every:
         raise SystemExit(
@@ -83,11 +85,17 @@ def main() -> None:
     members = [(seed, seed) for seed in own] + [(seed, partner[seed]) for seed in own]
     paths = {seed: study_dataset(args.datasets, seed) for seed in own}
     datasets = {seed: TransitionDataset.load(path) for seed, path in paths.items()}
+    th.set_num_threads(1)  # one core, as the reproduction's tasks
     fleet = Fleet("pnorm_dbrm", ENV, seeds=[init for init, _ in members], device="cpu", p=args.p)
     evaluation = FleetEvaluation(ENV, n_evals=args.gradient_steps // args.eval_every + 1)
-    start = time.perf_counter()
-    fleet.learn_offline([datasets[data] for _, data in members], args.gradient_steps, evaluation=evaluation)
-    minutes = (time.perf_counter() - start) / 60
+    fleet.learn_offline(
+        [datasets[data] for _, data in members],
+        args.gradient_steps,
+        evaluation=evaluation,
+        checkpoint_dir=args.checkpoint_dir,
+        checkpoint_interval=args.eval_every,
+    )
+    minutes = fleet.elapsed_seconds / 60
     rows = []
     for k, (init, data) in enumerate(members):
         calibration = value_calibration(fleet.member(k), make_env(ENV), n_episodes=10, seed=10_000 * init)
