@@ -3,6 +3,8 @@
     python benchmarks/seed_or_dataset.py [--datasets results/thesis/runs/datasets] [--pairs 0:1 2:4 3:5 7:6 9:8]
         [--p 2] [--gradient-steps 1000000] [--eval-every 250000] [--out results/thesis/seed_or_dataset.csv]
         [--checkpoint-dir DIR]
+    python benchmarks/seed_or_dataset.py --common 0 1 [--seeds 0 ... 9] --outcomes results/thesis/seed_or_dataset.csv
+        --out results/thesis/seed_or_dataset_common.csv
 
 In the thesis profile's p-norm study (``reproduce pnorm --profile thesis``) every seed has its own exploration
 buffer (its DQN collector, trained 1.875M steps, acting 60% at random for 2.5M transitions), and p = 2, 6 and 10
@@ -15,6 +17,11 @@ thesis's protocol every 250 000 steps. It prints, per run, the final return and 
 and Fisher's exact test of the swapped runs' outcomes against the outcome of the dataset's seed and against that
 of the initialization's seed. It needs the study's datasets, which live under the thesis run's folder, not in a
 clone. With ``--checkpoint-dir`` it checkpoints at each evaluation and resumes from there.
+
+``--common D ...`` trains instead every initialization of ``--seeds`` on each of the datasets of seeds D: if the
+dataset decided, every run on one dataset would end as that dataset's own seed did; if the initialization did,
+every initialization would end as on its own dataset. The own-dataset outcomes of seeds that have no run here come
+from ``--outcomes``, a CSV this script wrote (its runs on their own datasets).
 """
 
 import argparse
@@ -68,6 +75,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", type=Path, default=Path("results/thesis/runs/datasets"))
     parser.add_argument("--pairs", nargs="+", default=["0:1", "2:4", "3:5", "7:6", "9:8"])
+    parser.add_argument("--common", type=int, nargs="+", default=None, help="train every seed on these seeds' datasets")
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)), help="the initializations of --common")
+    parser.add_argument(
+        "--outcomes", type=Path, default=None, help="a CSV of this script whose own-dataset runs say each seed's outcome"
+    )
     parser.add_argument("--p", type=float, default=2.0)
     parser.add_argument("--gradient-steps", type=int, default=1_000_000)
     parser.add_argument("--eval-every", type=int, default=EVAL_EVERY)
@@ -78,13 +90,17 @@ def main() -> None:
         raise SystemExit(
             f"--gradient-steps must be a positive multiple of --eval-every {args.eval_every} (got {args.gradient_steps})"
         )
-    pairs = parse_pairs(args.pairs)
-    own = [seed for pair in pairs for seed in pair]
-    # members: every seed on its own dataset, then each seed on its partner's
-    partner = {a: b for a, b in pairs} | {b: a for a, b in pairs}
-    members = [(seed, seed) for seed in own] + [(seed, partner[seed]) for seed in own]
-    paths = {seed: study_dataset(args.datasets, seed) for seed in own}
-    datasets = {seed: TransitionDataset.load(path) for seed, path in paths.items()}
+    if args.common is None:
+        pairs = parse_pairs(args.pairs)
+        own = [seed for pair in pairs for seed in pair]
+        # members: every seed on its own dataset, then each seed on its partner's
+        partner = {a: b for a, b in pairs} | {b: a for a, b in pairs}
+        members = [(seed, seed) for seed in own] + [(seed, partner[seed]) for seed in own]
+    else:
+        # every initialization on each common dataset
+        members = [(init, data) for data in args.common for init in args.seeds]
+    used = sorted({seed for member in members for seed in member})
+    datasets = {data: TransitionDataset.load(study_dataset(args.datasets, data)) for data in sorted({d for _, d in members})}
     th.set_num_threads(1)  # one core, as the reproduction's tasks
     fleet = Fleet("pnorm_dbrm", ENV, seeds=[init for init, _ in members], device="cpu", p=args.p)
     evaluation = FleetEvaluation(ENV, n_evals=args.gradient_steps // args.eval_every + 1)
@@ -113,10 +129,18 @@ def main() -> None:
     final["fails"] = final["mc_return"] < FAILS
     print(f"{len(members)} runs of {args.gradient_steps} gradient steps, p = {args.p:g}, in {minutes:.1f} min")
     print(final[["init_seed", "dataset_seed", "mc_return", "q0", "mc0", "fails"]].to_string(index=False))
-    own_fails = final[~final["swapped"]].set_index("init_seed")["fails"]
+    own = final[~final["swapped"]]
+    if args.outcomes is not None:
+        earlier = pd.read_csv(args.outcomes)
+        earlier = earlier[(~earlier["swapped"]) & (earlier["timestep"] == earlier["timestep"].max())]
+        own = pd.concat([earlier[~earlier["init_seed"].isin(own["init_seed"])], own])
+    own_fails = (own.set_index("init_seed")["mc_return"] < FAILS).to_dict()
+    missing = sorted(set(used) - set(own_fails))
+    if missing:
+        raise SystemExit(f"no own-dataset outcome of seeds {missing}: give --outcomes with their runs")
     swapped = final[final["swapped"]]
     for name, column in (("the dataset's seed", "dataset_seed"), ("the initialization's seed", "init_seed")):
-        predicted = swapped[column].map(own_fails).to_numpy(dtype=bool)
+        predicted = swapped[column].map(own_fails).to_numpy(dtype=bool)  # the outcome it predicts
         fails = swapped["fails"].to_numpy(dtype=bool)
         table = [[int(np.sum(predicted & fails)), int(np.sum(predicted & ~fails))],
                  [int(np.sum(~predicted & fails)), int(np.sum(~predicted & ~fails))]]  # fmt: skip
