@@ -20,7 +20,6 @@ Needs the study's run folder.
 """
 
 import argparse
-import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -28,6 +27,7 @@ import numpy as np
 import pandas as pd
 import torch as th
 from scipy.spatial import cKDTree
+from seed_or_dataset import study_dataset  # benchmarks/, beside this script
 
 from sb3_dbrm import PNormDBRM
 
@@ -36,15 +36,6 @@ NEIGHBORS = 32
 GRADIENT_SAMPLES = 200
 SLOW = 0.5  # |θ1'| and |θ2'| below this: near rest
 VELOCITIES = [4, 5]  # Acrobot's observation: cos θ1, sin θ1, cos θ2, sin θ2, θ1', θ2'
-
-
-def _dataset(runs: Path, seed: int) -> dict[str, np.ndarray]:
-    """The seed's exploration buffer."""
-    for config_file in sorted((runs / "datasets").glob("*/config.json")):
-        config = json.loads(config_file.read_text())
-        if (config["env_id"], config["seed"], config["policy"]) == (ENV, seed, "trained"):
-            return dict(np.load(config_file.parent / "dataset.npz"))
-    raise SystemExit(f"no exploration buffer of {ENV} seed {seed} under {runs / 'datasets'}")
 
 
 def on_data(model: PNormDBRM, data: dict[str, np.ndarray], chunk: int = 100_000) -> dict[str, float]:
@@ -154,7 +145,7 @@ def main() -> None:
         final = pd.read_csv(folder / "results.csv").iloc[-1]
         model = PNormDBRM.load(folder / "model.zip", device="cpu")
         row = {"seed": seed, "p": args.p, "final_return": final["mc_return"], "q0": final["q0"]}
-        data = _dataset(args.runs, seed)
+        data = dict(np.load(study_dataset(args.runs / "datasets", seed)))
         rows.append(row | probe(model, data, args.restarts, args.horizon, seed=1_000 * seed) | on_data(model, data))
         print(pd.DataFrame([rows[-1]]).round(3).to_string(index=False, header=len(rows) == 1), flush=True)
     frame = pd.DataFrame(rows)
