@@ -203,8 +203,8 @@ def pnorm_scope(n_updates: int, n_runs: int, n_long: int) -> str:
 
 def per_seed_table(frame: pd.DataFrame, env: str, by: str = "p") -> str:
     """
-    One env's final returns seed by seed, a column per value of ``by``, with each run's Q and MC return at the
-    initial states where recorded; and, for an env with a breakdown line, which seeds fail at every value and
+    One env's final returns seed by seed, a column per value of ``by``, with each run's Q and discounted return at the
+    initial states (q0, mc0) where recorded; and, for an env with a breakdown line, which seeds fail at every value and
     which at some only: whether the seed (its dataset and initialization) or ``by`` decides.
 
     :param frame: tidy results
@@ -216,7 +216,7 @@ def per_seed_table(frame: pd.DataFrame, env: str, by: str = "p") -> str:
     rows = rows.reindex(columns=[*rows.columns, *{"q0", "mc0"}.difference(rows.columns)])
     values = sorted(rows[by].unique())
     lines = [
-        f"**{env}**, final MC return per seed (q0 / mc0: Q and MC return at the initial states)\n",
+        f"**{env}**, final MC return per seed (q0 / mc0: Q and discounted return at the initial states)\n",
         "| seed | " + " | ".join(f"{by} = {value:g}" for value in values) + " |",
         "|---:|" + "---|" * len(values),
     ]
