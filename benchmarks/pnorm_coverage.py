@@ -30,6 +30,9 @@ from scipy.spatial import cKDTree
 from seed_or_dataset import study_dataset  # benchmarks/, beside this script
 
 from sb3_dbrm import PNormDBRM
+from sb3_dbrm.common.diagnostics import q_values
+from sb3_dbrm.experiments.storage import atomic_write_bytes
+from sb3_dbrm.reports.sections import BREAKDOWN
 
 ENV = "Acrobot-v1"
 NEIGHBORS = 32
@@ -41,15 +44,13 @@ VELOCITIES = [4, 5]  # Acrobot's observation: cos θ1, sin θ1, cos θ2, sin θ2
 def on_data(model: PNormDBRM, data: dict[str, np.ndarray], chunk: int = 100_000) -> dict[str, float]:
     """The agent's residual over its whole dataset, where it is large, and where its Q is positive."""
     residuals, top = [], []
-    with th.no_grad():
-        for start in range(0, len(data["actions"]), chunk):
-            part = slice(start, start + chunk)
-            q = model.q_net(th.as_tensor(data["observations"][part])).numpy()
-            q_next = model.q_net(th.as_tensor(data["next_observations"][part])).numpy()
-            continuation = model.gamma * (1.0 - data["terminated"][part])
-            taken = q[np.arange(len(q)), data["actions"][part]]
-            residuals.append(taken - data["rewards"][part] - continuation * q_next.max(axis=1))
-            top.append(q.max(axis=1))
+    for start in range(0, len(data["actions"]), chunk):
+        part = slice(start, start + chunk)
+        q, q_next = q_values(model, data["observations"][part]), q_values(model, data["next_observations"][part])
+        continuation = model.gamma * (1.0 - data["terminated"][part])
+        taken = q[np.arange(len(q)), data["actions"][part]]
+        residuals.append(taken - data["rewards"][part] - continuation * q_next.max(axis=1))
+        top.append(q.max(axis=1))
     delta, q_max = np.concatenate(residuals), np.concatenate(top)
     large = np.abs(delta) > 1.0
     slow = (np.abs(data["observations"][:, VELOCITIES]) < SLOW).all(axis=1)
@@ -88,30 +89,27 @@ def probe(model: PNormDBRM, data: dict[str, np.ndarray], restarts: int, horizon:
     sample = observations[np.random.default_rng(seed).choice(len(observations), 2_000, replace=False)] / scale
     typical = float(np.median(tree.query(sample, k=2)[0][:, 1]))  # nearest other dataset state
     env = gym.make(ENV)
-    visited, greedy, residuals, values, transitions = [], [], [], [], []
+    transitions, residuals, values = [], [], []
     for restart in range(restarts):
         obs, _ = env.reset(seed=seed + restart)
+        q = q_values(model, obs[None])[0]
         for _ in range(horizon):
-            with th.no_grad():
-                q = model.q_net(th.as_tensor(obs[None], dtype=th.float32)).numpy()[0]
             action = int(np.argmax(q))
             next_obs, reward, terminated, truncated, _ = env.step(action)
-            with th.no_grad():
-                q_next = model.q_net(th.as_tensor(next_obs[None], dtype=th.float32)).numpy()[0]
+            q_next = q_values(model, next_obs[None])[0]
             residuals.append(abs(q[action] - reward - (0.0 if terminated else model.gamma) * q_next.max()))
-            visited.append(obs)
-            greedy.append(action)
             transitions.append((obs, action, next_obs, terminated))
             values.append(q[action])
             if terminated or truncated:
                 break
-            obs = next_obs
-    distances, _ = tree.query(np.asarray(visited) / scale)
-    distances = distances / typical
-    # of the dataset's NEIGHBORS transitions nearest each visited state, the share taking the agent's action there
-    _, neighbors = tree.query(np.asarray(visited) / scale, k=NEIGHBORS)
-    share = (actions[neighbors] == np.asarray(greedy)[:, None]).mean()
-    velocity = np.abs(np.asarray(visited)[:, VELOCITIES]).max(axis=0)
+            obs, q = next_obs, q_next
+    visited = np.asarray([transition[0] for transition in transitions])
+    greedy = np.asarray([transition[1] for transition in transitions])
+    # the nearest dataset state of each visited one, and of its NEIGHBORS nearest, the share taking the agent's action
+    distances, neighbors = tree.query(visited / scale, k=NEIGHBORS)
+    distances = distances[:, 0] / typical
+    share = (actions[neighbors] == greedy[:, None]).mean()
+    velocity = np.abs(visited[:, VELOCITIES]).max(axis=0)
     data_velocity = np.quantile(np.abs(observations[:, VELOCITIES]), 0.999, axis=0)
     return {
         "steps": len(visited),
@@ -120,7 +118,7 @@ def probe(model: PNormDBRM, data: dict[str, np.ndarray], restarts: int, horizon:
         "greedy_action_share": float(share),
         "gradient_ratio": gradient_ratio(model, transitions[:: max(1, len(transitions) // GRADIENT_SAMPLES)]),
         # Acrobot's actions: torque -1, 0, +1
-        **{f"steps_torque_{torque:+d}": float(np.mean(np.asarray(greedy) == a)) for a, torque in enumerate((-1, 0, 1))},
+        **{f"steps_torque_{torque:+d}": float(np.mean(greedy == a)) for a, torque in enumerate((-1, 0, 1))},
         "distance_median": float(np.median(distances)),
         "distance_p90": float(np.quantile(distances, 0.9)),
         "velocity1_max": float(velocity[0]),
@@ -149,11 +147,8 @@ def main() -> None:
         rows.append(row | probe(model, data, args.restarts, args.horizon, seed=1_000 * seed) | on_data(model, data))
         print(pd.DataFrame([rows[-1]]).round(3).to_string(index=False, header=len(rows) == 1), flush=True)
     frame = pd.DataFrame(rows)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".csv.tmp")
-    frame.to_csv(tmp, index=False)
-    tmp.replace(args.out)
-    fails = frame["final_return"] < -400
+    atomic_write_bytes(args.out, frame.to_csv(index=False).encode())
+    fails = frame["final_return"] < BREAKDOWN[ENV]
     for name, group in (("failing", frame[fails]), ("learning", frame[~fails])):
         print(
             f"{name} seeds {group['seed'].tolist()}: residual {group['residual'].mean():.3f}, Q {group['q'].mean():.1f}, "

@@ -26,6 +26,7 @@ from ``--outcomes``, a CSV this script wrote (its runs on their own datasets).
 
 import argparse
 import json
+from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -35,22 +36,24 @@ from scipy.stats import fisher_exact
 
 from sb3_dbrm.common.diagnostics import value_calibration
 from sb3_dbrm.experiments.runs import make_env
+from sb3_dbrm.experiments.storage import atomic_write_bytes
 from sb3_dbrm.fleet import Fleet, FleetEvaluation
 from sb3_dbrm.offline.dataset import TransitionDataset
+from sb3_dbrm.reports.sections import BREAKDOWN
 
 ENV = "Acrobot-v1"
-FAILS = -400.0  # the report's breakdown line for Acrobot-v1
+FAILS = BREAKDOWN[ENV]  # the report's "fails" line
 EVAL_EVERY = 250_000  # the study's evaluation interval (2.5M steps, 11 evaluations)
 
 
 def study_dataset(root: Path, seed: int, env: str = ENV) -> Path:
     """The p-norm study's exploration buffer of one seed: a trained collector's, acting partly at random."""
-    found = []
-    for config_file in sorted(root.glob("*/config.json")):
-        config = json.loads(config_file.read_text())
-        if (config["env_id"], config["seed"], config["policy"]) == (env, seed, "trained"):
-            found.append(config_file.parent / "dataset.npz")
-    found = [path for path in found if path.exists()]
+    found = [
+        config_file.parent / "dataset.npz"
+        for config_file in sorted(root.glob("*/config.json"))
+        if (config_file.parent / "dataset.npz").exists()
+        and itemgetter("env_id", "seed", "policy")(json.loads(config_file.read_text())) == (env, seed, "trained")
+    ]
     if len(found) != 1:
         raise SystemExit(f"expected one finished exploration buffer of {env} seed {seed} under {root}, found {len(found)}")
     return found[0]
@@ -121,10 +124,7 @@ def main() -> None:
                      mc_return=result.mean, q0=calibration.q0, mc0=calibration.mc0)
             )  # fmt: skip
     frame = pd.DataFrame(rows)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".csv.tmp")
-    frame.to_csv(tmp, index=False)
-    tmp.replace(args.out)
+    atomic_write_bytes(args.out, frame.to_csv(index=False).encode())
     final = frame[frame["timestep"] == frame["timestep"].max()].copy()
     final["fails"] = final["mc_return"] < FAILS
     print(f"{len(members)} runs of {args.gradient_steps} gradient steps, p = {args.p:g}, in {minutes:.1f} min")
