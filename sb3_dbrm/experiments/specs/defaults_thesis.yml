@@ -11,7 +11,7 @@ eval_episodes: 20
 eval_epsilon: 0.0
 eval_max_episode_steps: 1000
 grid:
-  algo: [dbrm, pnorm_dbrm, dsbrm]
+  algo: [dbrm, pnorm_dbrm]
   env: [CartPole-v1, Acrobot-v1, MountainCar-v0]
   noise_level: [0.0]
   seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
@@ -31,4 +31,3 @@ hyperparams:
     residual_weight: 1.0
     policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, dueling: false, head_net_arch: [], head_init: torch}
   pnorm_dbrm: {<<: *thesis, p: 10}
-  dsbrm: *thesis
