@@ -21,3 +21,23 @@ THESIS_HYPERPARAMS: dict[str, Any] = dict(
 )
 # Q-learning's target network is updated every 500 training steps (4.1.4); SB3's DQN keeps its Huber loss.
 THESIS_DQN_HYPERPARAMS: dict[str, Any] = dict(THESIS_HYPERPARAMS, target_update_interval=500)
+
+
+def thesis_settings(algo_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """
+    The keyword arguments a reproduction run gives its algorithm: the thesis's settings where ``hyperparams``
+    leaves a key out, for DBRM and its subclasses (PNormDBRM, DSBRM), whose class defaults are not the thesis's.
+
+    Q-learning's arms (SB3's DQN, Double DQN) are returned as given: the specs write their settings out in full,
+    and the SB3 classes keep SB3's defaults. A ``policy_kwargs`` that is given replaces the thesis's as a whole,
+    as it replaces a class default.
+
+    :param algo_class: the algorithm's class
+    :param hyperparams: the spec's keyword arguments
+    :return: the keyword arguments to build the algorithm with
+    """
+    from sb3_dbrm.dbrm import DBRM  # the algorithms import this module
+
+    if issubclass(algo_class, DBRM):
+        return {**THESIS_HYPERPARAMS, **hyperparams}
+    return dict(hyperparams)

@@ -11,6 +11,7 @@ from typing import Any
 
 import yaml
 
+from sb3_dbrm.common.thesis import thesis_settings
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SweepSpec, parse_spec
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
@@ -168,12 +169,14 @@ def experiment_envs(experiments: Iterable[str], profile: str) -> list[str]:
 
 def hyperparameter(run: RunConfig | DatasetConfig, key: str) -> Any:
     """
-    A run's (or a dataset's collector's) hyperparameter: the spec's value, else the default of its algorithm.
+    A run's (or a dataset's collector's) hyperparameter: the spec's value, else what the run is built with where the
+    spec leaves it out (the thesis's settings for DBRM and its subclasses, else the algorithm's default).
 
     :param run: the run or dataset
     :param key: the constructor's keyword
     :return: the value
     """
-    if key in run.hyperparams:
-        return run.hyperparams[key]
+    settings = thesis_settings(ALGORITHMS[run.algo], run.hyperparams)
+    if key in settings:
+        return settings[key]
     return inspect.signature(ALGORITHMS[run.algo]).parameters[key].default

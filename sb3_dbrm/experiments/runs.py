@@ -27,6 +27,7 @@ from sb3_dbrm import DSBRM
 from sb3_dbrm.callbacks import BellmanResidualCallback, TerminationCounter, ThesisEvalCallback
 from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.common.heads import QHeadPolicy
+from sb3_dbrm.common.thesis import thesis_settings
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.spec import ALGORITHMS, HEAD_KWARGS, DatasetConfig, RunConfig, activation_from_name
 from sb3_dbrm.experiments.storage import (
@@ -134,7 +135,9 @@ def build_model(
     The algorithm of a run, on a single seeded (Monitor-wrapped) environment.
 
     :param algo: a key of :data:`~sb3_dbrm.experiments.spec.ALGORITHMS`
-    :param hyperparams: the spec's keyword arguments (``policy`` among them; activation names resolved here)
+    :param hyperparams: the spec's keyword arguments (``policy`` among them; activation names resolved here), on
+        top of the thesis's settings for DBRM and its subclasses (:func:`~sb3_dbrm.common.thesis.thesis_settings`:
+        a spec's ``dbrm: {}`` is the thesis's DBRM, whatever the class defaults)
     :param env_id: environment id
     :param noise_level: transition noise
     :param seed: seed of the model and its environment
@@ -143,6 +146,7 @@ def build_model(
     :return: the model
     """
     policy, kwargs = model_kwargs(hyperparams)
+    kwargs = thesis_settings(ALGORITHMS[algo], kwargs)
     if algo == "dqn" and policy == "MlpPolicy" and set(kwargs.get("policy_kwargs") or {}) & set(HEAD_KWARGS):
         policy = QHeadPolicy  # SB3's DQN MlpPolicy has no Q-head options; QHeadPolicy is that policy with them
     double_sample = issubclass(ALGORITHMS[algo], DSBRM)  # inside Monitor, which make_vec_env adds

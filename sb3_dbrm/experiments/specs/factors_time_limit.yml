@@ -30,4 +30,4 @@ hyperparams:
     exploration_initial_eps: 0.1
     exploration_final_eps: 0.02
     policy_kwargs: {net_arch: [64, 64], activation_fn: tanh}
-  dbrm: {}   # DBRM's defaults are the thesis's settings
+  dbrm: {}   # the thesis's settings (a spec's DBRM runs are built on THESIS_HYPERPARAMS, not on the class defaults)

@@ -34,4 +34,4 @@ hyperparams:
     exploration_initial_eps: 0.1
     exploration_final_eps: 0.02
     policy_kwargs: {net_arch: [64, 64], activation_fn: tanh}
-  dbrm: {}   # DBRM's defaults are the thesis's settings (squared loss, no target network)
+  dbrm: {}   # the thesis's settings: a spec's DBRM runs are built on THESIS_HYPERPARAMS (sb3_dbrm.common.thesis), not on the class defaults
