@@ -1,30 +1,45 @@
-"""Quick start: a short DBRM training on CartPole-v1 with TensorBoard logs, then its evaluation return.
+"""Quick start: DBRM at its defaults on Acrobot-v1, with TensorBoard logs, then its greedy return.
 
-python examples/quickstart.py [--timesteps 20000] [--tensorboard-log runs/]
+python examples/quickstart.py [--env Acrobot-v1] [--timesteps 100000] [--tensorboard-log runs/] [--seed 0]
 tensorboard --logdir runs/
+
+The evaluation is the README's table's: 20 greedy episodes from seeded initial states (``evaluate_protocol``,
+ε = 0, seed 10 000 + the training seed), on an env apart from the training one.
 """
 
 import argparse
 
-from stable_baselines3.common.evaluation import evaluate_policy
-
 from sb3_dbrm import DBRM
+from sb3_dbrm.common.evaluation import evaluate_protocol
+
+# what each env's returns mean: random play, and the bar of a learned policy (docs/defaults.md)
+SCALE = {
+    "Acrobot-v1": "random play: -500; learned: -150 or more",
+    "CartPole-v1": "random play: 22; solved: 475 or more",
+    "MountainCar-v0": "random play: -200; learned: -150 or more",
+}
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="CartPole-v1")
-    parser.add_argument("--timesteps", type=int, default=20_000)
+    parser.add_argument("--env", default="Acrobot-v1")
+    parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--tensorboard-log", default="runs/")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20)
     args = parser.parse_args(argv)
 
-    # The thesis's settings are DBRM's defaults: MLP 64-64 tanh, Adam 5e-4, batch 32, buffer 50 000, ε 0.1 → 0.02
+    # DBRM's defaults (docs/defaults.md): the thesis's training settings, a dueling head on its 64-64 tanh network,
+    # ε 1.0 → 0.02 over the first 10% of the run. The thesis's own: DBRM(..., **THESIS_HYPERPARAMS)
     model = DBRM("MlpPolicy", args.env, tensorboard_log=args.tensorboard_log, seed=args.seed, verbose=0)
     model.learn(args.timesteps, progress_bar=False)
-    mean_return, std_return = evaluate_policy(model, model.get_env(), n_eval_episodes=args.eval_episodes)
-    print(f"DBRM on {args.env} after {args.timesteps} steps: evaluation return {mean_return:.1f} ± {std_return:.1f}")
+    result = evaluate_protocol(model, args.env, n_episodes=args.eval_episodes, epsilon=0.0, seed=10_000 + args.seed)
+    scale = SCALE.get(args.env, "")
+    print(
+        f"DBRM on {args.env} after {args.timesteps} steps: greedy return {result.mean:.1f} ± {result.returns.std():.1f} "
+        f"over {args.eval_episodes} episodes (95% CI of the mean [{result.ci_low:.1f}, {result.ci_high:.1f}]"
+        + (f"; {scale})" if scale else ")")
+    )
     print(f"TensorBoard logs in {model.logger.dir} (tensorboard --logdir {args.tensorboard_log})")
 
 

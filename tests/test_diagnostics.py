@@ -11,11 +11,18 @@ from sb3_dbrm.common.diagnostics import action_gap, q_values, replay_action_gap,
 
 
 def _constant_q(model: DBRM, values: list[float]) -> None:
-    # the last layer outputs `values` whatever the state
-    last = model.q_net.q_net[-1]
+    # the last layer outputs `values` whatever the state; with the default dueling head, A's last layer outputs
+    # `values` and V's their mean, so that Q = V + A - mean A = `values`
+    q_net = model.q_net
+    layers = (
+        [(q_net.action_scores[-1], values), (q_net.state_value[-1], [sum(values) / len(values)])]
+        if getattr(q_net, "dueling", False)
+        else [(q_net.q_net[-1], values)]
+    )
     with th.no_grad():
-        last.weight.zero_()
-        last.bias.copy_(th.tensor(values))
+        for last, bias in layers:
+            last.weight.zero_()
+            last.bias.copy_(th.tensor(bias))
 
 
 def test_action_gap_is_the_top_two_difference():

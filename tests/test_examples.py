@@ -14,7 +14,7 @@ SHORT = ["--timesteps", "300", "--eval-episodes", "2"]
 @pytest.mark.parametrize(
     "script,args,lines",
     [
-        ("quickstart.py", SHORT, [r"DBRM on CartPole-v1 after 300 steps: evaluation return"]),
+        ("quickstart.py", [*SHORT, "--env", "CartPole-v1"], [r"DBRM on CartPole-v1 after 300 steps: greedy return"]),
         ("dbrm_vs_dqn.py", [*SHORT, "--env", "CartPole-v1"], [r"DBRM on CartPole-v1: return", r" DQN on CartPole-v1: return"]),
         ("pnorm_dbrm.py", [*SHORT, "--ps", "2", "10"], [r"p = 2: return", r"p = 10: return"]),
         ("fleet.py", [*SHORT, "--seeds", "2"], [r"DBRM_seed0 on CartPole-v1 after 300 steps: return", r"DBRM_seed1 on .*"]),

@@ -5,6 +5,7 @@ import re
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dbrm import DBRM, PNormDBRM
@@ -58,7 +59,7 @@ def test_a_non_finite_loss_stops_the_training_at_the_next_log_dump_naming_the_up
     # the first NaN reward enters the buffer at step 301, the first update at step 101: update 201 at the earliest
     first, last = map(int, re.search(r"update (\d+) \(of (\d+)", str(error.value)).groups())
     assert 201 <= first <= last < 2_000 - 100
-    assert not np.isfinite(model.policy.q_net.q_net[0].weight.detach().numpy()).all()
+    assert not all(th.isfinite(param).all() for param in model.policy.q_net.parameters())
 
 
 def test_non_finite_parameters_stop_the_training_too():

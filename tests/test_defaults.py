@@ -1,0 +1,193 @@
+"""DBRM's defaults (docs/defaults.md): the study's network, the thesis's settings one argument away, old files."""
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch as th
+from stable_baselines3.dqn.policies import QNetwork
+from torch import nn
+
+from sb3_dbrm import DBRM, DSBRM, PNormDBRM
+from sb3_dbrm.common.heads import QHeadNetwork
+from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS, thesis_settings
+from sb3_dbrm.experiments.runs import build_model
+from sb3_dbrm.reports import defaults as rule
+
+DATA = Path(__file__).parent / "data"
+# A model saved by sb3-dbrm 0.1.0 at its defaults (the thesis's settings): DBRM("MlpPolicy", "CartPole-v1", seed=0,
+# learning_starts=100).learn(300), and its Q-values at OBSERVATIONS, as 0.1.0 computed them
+OLD_MODEL = DATA / "dbrm_0.1_cartpole.zip"
+OBSERVATIONS = np.array([[0.01, -0.02, 0.03, 0.04], [0.1, 0.2, -0.1, -0.3]], dtype=np.float32)
+OLD_Q = np.array([[1.1815667, 1.1849831], [1.1478387, 1.1443108]], dtype=np.float32)
+
+
+def q_values(model: DBRM) -> np.ndarray:
+    with th.no_grad():
+        return model.policy.q_net(th.as_tensor(OBSERVATIONS)).numpy()
+
+
+@pytest.mark.parametrize("algo_class", [DBRM, DSBRM])
+def test_the_defaults_are_the_studys_winner(algo_class):
+    # docs/defaults.md's winner, `dueling_explore`: a dueling head on the thesis's trunk, deepq's ε schedule
+    model = algo_class("MlpPolicy", "CartPole-v1", seed=0)
+    q_net = model.policy.q_net
+    assert isinstance(q_net, QHeadNetwork)
+    assert q_net.net_arch == [64, 64] and model.policy.activation_fn is nn.Tanh
+    assert q_net.dueling and q_net.head_net_arch == [] and q_net.head_init == "glorot"
+    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (1.0, 0.02, 0.1)
+    # DBRM stays DBRM: the full gradient through the next-state max
+    assert model.residual_weight == 1.0
+    # the defaults' other half is the thesis's training settings
+    for key in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma"):
+        assert getattr(model, key) == THESIS_HYPERPARAMS[key], key
+
+
+def test_pnorm_dbrm_keeps_the_thesis_settings_which_the_study_did_not_change():
+    model = PNormDBRM("MlpPolicy", "CartPole-v1", seed=0)
+    assert type(model.policy.q_net) is QNetwork and model.policy.net_arch == [64, 64]
+    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 1.0)
+    assert model.p == 10.0
+
+
+def test_the_thesis_settings_are_one_argument_away_and_train_as_0_1_did():
+    model = DBRM("MlpPolicy", "CartPole-v1", seed=0, **{**THESIS_HYPERPARAMS, "learning_starts": 100})
+    assert type(model.policy.q_net) is QNetwork  # SB3's own network: no head
+    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 1.0)
+    model.learn(300)
+    old = DBRM.load(OLD_MODEL, device="cpu")
+    # the same 200 updates from the same seed as 0.1.0's defaults: float32 arithmetic of the same kernels
+    for name, tensor in old.policy.state_dict().items():
+        th.testing.assert_close(model.policy.state_dict()[name], tensor, rtol=0, atol=1e-5, msg=name)
+
+
+def test_a_model_saved_by_0_1_loads_with_its_network_and_keeps_training():
+    model = DBRM.load(OLD_MODEL, device="cpu", env=gym.make("CartPole-v1"))
+    assert type(model.policy.q_net) is QNetwork and model.policy_kwargs == {}
+    np.testing.assert_allclose(q_values(model), OLD_Q, rtol=1e-6, atol=0)
+    before = [param.detach().clone() for param in model.policy.parameters()]
+    model.learn(100, reset_num_timesteps=False)
+    moved = max(
+        float((param.detach() - old).abs().max()) for param, old in zip(model.policy.parameters(), before, strict=True)
+    )
+    assert 1e-6 < moved < 1.0, moved  # 100 more updates at lr 5e-4 move the weights, and not wildly
+
+
+def test_given_policy_kwargs_replace_the_default_network():
+    model = DBRM("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[32]))
+    assert type(model.policy.q_net) is QNetwork and model.policy.net_arch == [32]
+    dueling = DBRM("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[32], dueling=True)).policy.q_net
+    assert isinstance(dueling, QHeadNetwork) and dueling.dueling and dueling.head_init == "torch"
+
+
+def test_a_saved_default_model_rebuilds_its_dueling_network(tmp_path):
+    model = DBRM("MlpPolicy", "CartPole-v1", seed=1, learning_starts=50).learn(100)
+    model.save(tmp_path / "model.zip")
+    loaded = DBRM.load(tmp_path / "model.zip", device="cpu")
+    assert isinstance(loaded.policy.q_net, QHeadNetwork) and loaded.policy.q_net.dueling
+    np.testing.assert_array_equal(q_values(loaded), q_values(model))
+
+
+@pytest.mark.parametrize("algo", ["dbrm", "pnorm_dbrm", "dsbrm"])
+def test_a_reproduction_spec_that_leaves_settings_out_builds_the_thesis_algorithm(tmp_path, algo):
+    # the committed specs' `dbrm: {}`: the thesis's DBRM, whatever the class defaults
+    model = build_model(algo, {}, "CartPole-v1", 0.0, 0, tmp_path)
+    assert type(model.policy.q_net) is QNetwork
+    assert (model.exploration_initial_eps, model.exploration_fraction) == (0.1, 1.0)
+    reference = {"dbrm": DBRM, "pnorm_dbrm": PNormDBRM, "dsbrm": DSBRM}[algo]
+    same = reference("MlpPolicy", "CartPole-v1", seed=0, **THESIS_HYPERPARAMS)
+    for name, tensor in same.policy.state_dict().items():
+        assert th.equal(model.policy.state_dict()[name], tensor), name
+
+
+def test_thesis_settings_leave_q_learning_as_given():
+    from stable_baselines3 import DQN
+
+    assert thesis_settings(DQN, {"learning_rate": 1e-3}) == {"learning_rate": 1e-3}
+    assert thesis_settings(DBRM, {"learning_rate": 1e-3}) == {**THESIS_HYPERPARAMS, "learning_rate": 1e-3}
+
+
+# ---- the rule (docs/defaults.md) -------------------------------------------------------------------------------
+
+
+def scores(table: dict[str, dict[str, list[float]]], algo: str = "dbrm") -> pd.DataFrame:
+    rows = [
+        dict(candidate=candidate, algo=algo, env=env, seed=seed, score=value)
+        for candidate, envs in table.items()
+        for env, values in envs.items()
+        for seed, value in enumerate(values)
+    ]
+    return pd.DataFrame(rows)
+
+
+def cells(cartpole: float, acrobot_learned: int, mountaincar: float = -200.0) -> dict[str, list[float]]:
+    return {
+        "CartPole-v1": [cartpole] * 10,
+        "Acrobot-v1": [-100.0] * acrobot_learned + [-500.0] * (10 - acrobot_learned),
+        "MountainCar-v0": [mountaincar] * 10,
+    }
+
+
+def test_the_rule_takes_the_best_admissible_candidate():
+    summary = rule.summarize(
+        scores({"thesis": cells(300, 1), "dueling": cells(400, 9), "dueling_explore": cells(450, 10, -130)})
+    )
+    choice = rule.choose(summary)
+    assert choice.admissible == {"thesis": False, "dueling": True, "dueling_explore": True}
+    assert choice.winner == "dueling_explore" and choice.met_bar
+
+
+def test_the_rule_breaks_a_near_tie_toward_fewer_changes():
+    summary = rule.summarize(scores({"thesis": cells(300, 1), "dueling": cells(400, 10), "dueling_explore": cells(410, 10)}))
+    choice = rule.choose(summary)
+    assert abs(choice.mean_normalized["dueling"] - choice.mean_normalized["dueling_explore"]) < rule.TIE
+    assert choice.winner == "dueling"
+
+
+def test_the_rule_refuses_a_candidate_that_costs_cartpole():
+    # 9 of 10 Acrobot learners, but CartPole 30 below the thesis's (the margin is 22.65)
+    summary = rule.summarize(scores({"thesis": cells(300, 1), "dueling": cells(270, 9), "dueling_explore": cells(300, 8)}))
+    choice = rule.choose(summary)
+    assert not choice.admissible["dueling"] and "fails" in choice.reasons["dueling"]
+    # none admissible (rule 3): the most Acrobot learners, reported as not meeting the bar
+    assert choice.winner == "dueling" and not choice.met_bar
+
+
+def test_the_normalized_score_runs_from_random_play_to_the_threshold():
+    summary = rule.summarize(scores({"thesis": {"Acrobot-v1": [-500.0] * 4 + [-100.0] * 4}}))
+    (row,) = summary.itertuples()
+    assert row.iqm == -300.0 and row.normalized == 0.5 and row.learned == 4 and row.n == 8
+
+
+@pytest.mark.parametrize("algo", ["dbrm", "pnorm_dbrm"])
+def test_the_zoo_default_file_trains_the_class_defaults(algo, tmp_path):
+    import argparse
+
+    from sb3_dbrm.zoo import ZooExperimentManager, hyperparams_path
+
+    manager = ZooExperimentManager(
+        argparse.Namespace(),
+        algo,
+        "Acrobot-v1",
+        str(tmp_path / "logs"),
+        eval_freq=-1,
+        seed=0,
+        verbose=0,
+        config=str(hyperparams_path(algo)),
+    )
+    model, _ = manager.setup_experiment()
+    try:
+        reference = {"dbrm": DBRM, "pnorm_dbrm": PNormDBRM}[algo]("MlpPolicy", "Acrobot-v1", seed=0)
+        assert manager.n_timesteps == 100_000
+        for key in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma", "exploration_fraction"):
+            assert getattr(model, key) == getattr(reference, key), key
+        assert (model.exploration_initial_eps, model.exploration_final_eps) == (
+            reference.exploration_initial_eps,
+            reference.exploration_final_eps,
+        )
+        assert type(model.policy.q_net) is type(reference.policy.q_net)
+        assert model.policy_kwargs == reference.policy_kwargs
+    finally:
+        model.get_env().close()
