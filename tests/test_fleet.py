@@ -79,6 +79,22 @@ def fleet_params(fleet: Fleet, k: int) -> th.Tensor:
     return sb3_params(model)
 
 
+def stacked_member(tensors: list[th.Tensor], k: int) -> th.Tensor:
+    """Member k's entries of stacked (K, in, out) weights and (K, 1, out) biases, flat in SB3's order and shapes."""
+    return th.cat([(t[k].T if i % 2 == 0 else t[k, 0]).flatten() for i, t in enumerate(tensors)])
+
+
+def assert_adam_state_equal(fleet: Fleet, k: int, model: DQN) -> None:
+    """Member k's Adam moments, read from the fleet's tensors, against the SB3 model's optimizer, to 1e-4 of their scale."""
+    states = [model.policy.optimizer.state[param] for param in model.q_net.parameters()]
+    moments = [fleet.optimizer.moments(i) for i in range(len(fleet.optimizer.params))]
+    for index, key in enumerate(("exp_avg", "exp_avg_sq")):
+        mine = stacked_member([moment[index] for moment in moments], k)
+        theirs = th.cat([state[key].flatten() for state in states])
+        th.testing.assert_close(mine, theirs, rtol=0, atol=1e-4 * float(theirs.abs().max()))
+    assert all(float(state["step"]) == fleet.optimizer.step_count for state in states)
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_initialization_is_sb3s(case: str) -> None:
     fleet = make_fleet(case, seeds=[3])
@@ -90,7 +106,7 @@ def test_initialization_is_sb3s(case: str) -> None:
 
 @pytest.mark.parametrize("case", PLAIN_CASES)
 def test_updates_equal_sb3_train(case: str) -> None:
-    """Each update of member k equals its SB3 class's train() on the same weights and batch, Adam included."""
+    """Each of 100 updates of member k equals its SB3 class's train() on the same weights and batch, Adam included."""
     # a norm between the members' gradient norms on these batches: some members clip, others not
     max_grad_norm = 0.4 if CASES[case]["algo"] in ("dqn", "double_dqn") or case == "dbrm_huber" else 1.0
     fleet = make_fleet(case, seeds=[0] if "vary" in CASES[case] else [0, 1, 2], max_grad_norm=max_grad_norm)
@@ -116,9 +132,10 @@ def test_updates_equal_sb3_train(case: str) -> None:
         for k, model in enumerate(models):
             model.replay_buffer.sample = lambda *args, k=k, batch=batch, **kwargs: member_samples(batch, k)
             model.train(gradient_steps=1, batch_size=fleet.batch_size)
-        if step in (0, 99):
-            for k, model in enumerate(models):
-                th.testing.assert_close(fleet_params(fleet, k), sb3_params(model), rtol=0, atol=1e-6)
+        # every update: the weights (read from the fleet's own tensors) and Adam's state
+        for k, model in enumerate(models):
+            th.testing.assert_close(stacked_member(params, k), sb3_params(model), rtol=0, atol=1e-6)
+            assert_adam_state_equal(fleet, k, model)
     assert 0 < len(clipped) < fleet.n_members, "the test must clip some members and not others"
 
 
@@ -342,10 +359,15 @@ def test_saved_member_loads_and_predicts_identically(algo: str, policy_kwargs: d
         greedy = fleet.q_values(th.as_tensor(observations).unsqueeze(0).expand(fleet.n_members, -1, -1))[k].argmax(1)
         np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], greedy.numpy())
     assert (tmp_path / "fleet.json").exists()
-    # a member continues training as an ordinary SB3 model
+    # a member continues training as an ordinary SB3 model: 100 updates move its weights, at most by Adam's bound
     model = fleet.member(1)
     assert model.replay_buffer.size() == 1_200
+    before = sb3_params(model).clone()
     model.learn(100, reset_num_timesteps=False)
+    assert model._n_updates == fleet.n_updates + 100
+    moved = float((sb3_params(model) - before).abs().max())
+    # an Adam step moves a weight by at most lr (1 - β1) / sqrt(1 - β2) (about 3.2 lr), once the bias corrections are ~1
+    assert 1e-3 < moved <= 100 * 3.2 * fleet.learning_rates[1], moved
 
 
 def test_max_episode_steps_replaces_the_training_time_limit() -> None:

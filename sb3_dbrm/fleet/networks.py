@@ -294,8 +294,10 @@ class StackedAdam:
             states.append(
                 {
                     "step": th.tensor(float(self.step_count)),
-                    "exp_avg": to_sb3(exp_avg).clone(),
-                    "exp_avg_sq": to_sb3(exp_avg_sq).clone(),
+                    # contiguous, as torch's Adam makes its own state: its fused kernel walks the moments in the
+                    # parameter's memory order, so a transposed copy would pair each weight with another's moments
+                    "exp_avg": to_sb3(exp_avg).clone(memory_format=th.contiguous_format),
+                    "exp_avg_sq": to_sb3(exp_avg_sq).clone(memory_format=th.contiguous_format),
                 }
             )
         return states
