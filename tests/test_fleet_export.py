@@ -1,6 +1,6 @@
 """
 A member exported with ``Fleet.member(k)`` is its SB3 class: it continues as the fleet does, from SB3's own replay
-buffer and optimizer; the fleet's replay sampling is SB3's ``ReplayBuffer``'s.
+buffer and optimizer; the fleet's replay sampling is SB3's ``ReplayBuffer``'s; a member does not depend on the fleet.
 """
 
 import numpy as np
@@ -121,3 +121,22 @@ def test_replay_sampling_equals_sb3s_replay_buffer(handle_timeout_termination: b
             th.testing.assert_close(batch.next_observations[k], expected.next_observations, rtol=0, atol=0)
             th.testing.assert_close(batch.dones[k], expected.dones, rtol=0, atol=0)
             th.testing.assert_close(batch.rewards[k], expected.rewards, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    "algo, settings",
+    [("dbrm", {}), ("dqn", {"tau": 0.5, "target_update_interval": 10}), ("dbrm", {"vary": {"learning_rate": [5e-4, 1e-3]}})],
+)
+def test_a_members_run_does_not_depend_on_the_fleets_size(algo: str, settings: dict) -> None:
+    """Members 0 to 9 of a fleet of 10 seeds and of a fleet of 16 are bit-identical: weights and Adam's moments."""
+    fleets = {
+        n: Fleet(algo, "Acrobot-v1", seeds=range(n), device="cpu", learning_starts=100, **settings).learn(500)
+        for n in (10, 16)
+    }
+    n_variants = len(settings.get("vary", {}).get("learning_rate", [None]))
+    # members variant-major: variant i's seeds 0 to 9
+    members = {n: [i * n + j for i in range(n_variants) for j in range(10)] for n in fleets}
+    for i, (small, large) in enumerate(zip(fleets[10].optimizer.params, fleets[16].optimizer.params, strict=True)):
+        th.testing.assert_close(small[members[10]], large[members[16]], rtol=0, atol=0)
+        for mine, theirs in zip(fleets[10].optimizer.moments(i), fleets[16].optimizer.moments(i), strict=True):
+            th.testing.assert_close(mine[members[10]], theirs[members[16]], rtol=0, atol=0)

@@ -46,9 +46,7 @@ class StackedBackprop:
         self._inputs: th.Tensor | None = None
         self._outputs: list[th.Tensor] = []
         if gradients:
-            with th.no_grad():
-                for param in network.stacked_parameters():
-                    param.grad = th.zeros_like(param)
+            network.attach_grads()
 
     def _allocate(self, rows: int, like: th.Tensor) -> None:
         k = self.network.n_members

@@ -333,7 +333,10 @@ class Fleet:
         self._target_pass = None
         if self._backprop is not None and self.q_target is not None:
             self._target_pass = StackedBackprop(self.q_target, gradients=False)
-        self.optimizer = StackedAdam(self._parameters, self.learning_rates, self.adam_betas, self.adam_eps)
+        grad_storage = self.q_net.attach_grads()  # every .grad a view of one flat buffer, Adam's input
+        self.optimizer = StackedAdam(
+            self._parameters, self.learning_rates, self.adam_betas, self.adam_eps, self.q_net.storage, grad_storage
+        )
         self.streams = MemberStreams(
             self.seeds, self.batch_size, int(self.action_space.n), int(self.action_space.start), self.device
         )
@@ -500,9 +503,10 @@ class Fleet:
             losses, delta, current_q = self._backprop_losses(batch)
         else:
             losses, delta, current_q = self.member_losses(batch)
-            for param in self._parameters:
-                param.grad = None
-            # the members' parameters are disjoint: the gradient of the sum is each member's own gradient
+            assert self.q_net.grad_storage is not None
+            self.q_net.grad_storage.zero_()
+            # the members' parameters are disjoint: the gradient of the sum is each member's own gradient (autograd
+            # accumulates it into the existing .grad views in place)
             losses.sum().backward()
         clip_member_grad_norms([param.grad for param in self._parameters], self.max_grad_norm)  # type: ignore[misc]
         self.optimizer.step()

@@ -1,10 +1,10 @@
 """
-K MLP Q-networks as stacked tensors, and K independent Adams over them.
+K MLP Q-networks as stacked tensors (their Adams: :mod:`sb3_dbrm.fleet.adam`).
 
 Idiom: fastpbrl's vectorized linear layer. Layer l of every member is one tensor of shape (K, in, out)
-(biases (K, 1, out)), so a forward pass is one batched matrix product per layer. Adam is elementwise, so
-one Adam over the stacked tensors is exactly K independent Adams; only gradient clipping mixes a
-member's entries, and it is computed per member.
+(biases (K, 1, out)), so a forward pass is one batched matrix product per layer. All of them are views of one
+flat, padded buffer, so that elementwise passes over every parameter (Adam, target updates) are one kernel call
+that treats every member alike.
 """
 
 from collections.abc import Sequence
@@ -13,6 +13,10 @@ from dataclasses import dataclass
 import torch as th
 from stable_baselines3.dqn.policies import QNetwork
 from torch import nn
+
+from sb3_dbrm.fleet.adam import StackedAdam, clip_member_grad_norms
+
+__all__ = ["StackedAdam", "StackedHead", "StackedQNetwork", "clip_member_grad_norms", "member_linears"]
 
 
 @dataclass(frozen=True)
@@ -30,6 +34,14 @@ class StackedHead:
     stream_layers: int
     dueling: bool
     activation_fn: type[nn.Module]
+
+
+# elements per cache line and multiple of every vector width of float32 (AVX-512: 16)
+ALIGNMENT = 16
+
+
+def _padded(n: int) -> int:
+    return -(-n // ALIGNMENT) * ALIGNMENT
 
 
 def member_linears(q_net: QNetwork) -> list[nn.Linear]:
@@ -70,18 +82,38 @@ class StackedQNetwork(nn.Module):
             expected = head.trunk_layers + head.stream_layers * (2 if head.dueling else 1)
             if len(self.shapes) != expected:
                 raise ValueError(f"the head {head} has {expected} linear layers, not {len(self.shapes)}")
-        self.weights = nn.ParameterList(
-            [nn.Parameter(th.zeros(n_members, n_in, n_out, device=device)) for n_in, n_out in self.shapes]
-        )
-        self.biases = nn.ParameterList(
-            [nn.Parameter(th.zeros(n_members, 1, n_out, device=device)) for _, n_out in self.shapes]
-        )
+        # every parameter is a view of one flat buffer, each starting on a cache line and the whole a multiple of
+        # any CPU vector width: an elementwise kernel over it (Adam) then takes the same vector path for every
+        # member, wherever the member sits, so a member's numbers do not depend on the fleet's size
+        shapes = [shape for n_in, n_out in self.shapes for shape in ((n_members, n_in, n_out), (n_members, 1, n_out))]
+        offsets, end = [], 0
+        for shape in shapes:
+            offsets.append(end)
+            end += _padded(shape[0] * shape[1] * shape[2])
+        self.storage = th.zeros(end, device=device)
+        self.grad_storage: th.Tensor | None = None
+        views = [self.storage[at : at + a * b * c].view(a, b, c) for at, (a, b, c) in zip(offsets, shapes, strict=True)]
+        self.weights = nn.ParameterList([nn.Parameter(view) for view in views[0::2]])
+        self.biases = nn.ParameterList([nn.Parameter(view) for view in views[1::2]])
         self.activation = activation_fn()
         self.head_activation = head.activation_fn() if head is not None else None
 
     def stacked_parameters(self) -> list[th.Tensor]:
         """The parameters in SB3's ``q_net.parameters()`` order: weight then bias of each layer, each (K, ...)."""
         return [tensor for pair in zip(self.weights, self.biases, strict=True) for tensor in pair]
+
+    def attach_grads(self) -> th.Tensor:
+        """
+        Give every parameter a ``.grad`` that is a view of one flat buffer laid out as :attr:`storage` (zeros).
+
+        :return: the flat gradient buffer, written in place by backward passes from then on
+        """
+        if self.grad_storage is None:
+            self.grad_storage = th.zeros_like(self.storage)
+            with th.no_grad():
+                for param in self.stacked_parameters():
+                    param.grad = self.grad_storage.as_strided(param.shape, param.stride(), param.storage_offset())
+        return self.grad_storage
 
     def flat(self) -> th.Tensor:
         """A (K, P) copy of every member's parameters, in SB3's order (weights transposed to SB3's (out, in))."""
@@ -151,173 +183,7 @@ class StackedQNetwork(nn.Module):
         :param other: the source network
         :param tau: the step size
         """
-        for target, source in zip(self.stacked_parameters(), other.stacked_parameters(), strict=True):
-            if tau == 1.0:
-                target.copy_(source)
-            else:
-                target.mul_(1 - tau).add_(source, alpha=tau)
-
-
-class StackedAdam:
-    """
-    K independent Adams (PyTorch's update rule, no weight decay, no AMSGrad) over stacked (K, ...) parameters.
-
-    With one learning rate for all members this is ``torch.optim.Adam`` itself over the stacked tensors
-    (fused, the implementation DBRM's policy uses): Adam is elementwise, so it is exactly K separate Adams.
-    With a learning rate per member, the same update is written out with the rates broadcast over the
-    members. All members step together, so the step count (and the bias corrections) is shared.
-
-    :param params: the stacked parameters
-    :param learning_rates: one learning rate per member
-    :param betas: Adam's β1, β2
-    :param eps: Adam's ε
-    """
-
-    def __init__(
-        self,
-        params: list[th.Tensor],
-        learning_rates: Sequence[float],
-        betas: tuple[float, float] = (0.9, 0.999),
-        eps: float = 1e-8,
-    ) -> None:
-        self.params = list(params)
-        self.betas = betas
-        self.eps = eps
-        self.torch_adam: th.optim.Adam | None = None
-        if len(set(learning_rates)) == 1:
-            self.torch_adam = th.optim.Adam(self.params, lr=float(learning_rates[0]), betas=betas, eps=eps, fused=True)
-        device = self.params[0].device
-        self.lr = th.tensor(list(learning_rates), device=device)
-        self.exp_avgs = [th.zeros_like(param) for param in self.params]
-        self.exp_avg_sqs = [th.zeros_like(param) for param in self.params]
-        self.step_count = 0
-        # torch Adam's state tensors (moments, steps), once it has made them: the fused kernel is then called on
-        # them directly, without the optimizer's per-step bookkeeping (the same kernel and arguments, the same bits)
-        self._fused_state: tuple[list[th.Tensor], list[th.Tensor], list[th.Tensor]] | None = None
-
-    @th.no_grad()
-    def step(self) -> None:
-        """One Adam step of every member, from the parameters' gradients."""
-        self.step_count += 1
-        if self.torch_adam is not None:
-            if self._fused_state is None or self.params[0].device.type != "cpu":
-                self.torch_adam.step()  # makes the state on its first step
-                states = [self.torch_adam.state[param] for param in self.params]
-                self._fused_state = tuple([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq", "step"))
-                return
-            self._fused_step(*self._fused_state)
-            return
-        beta1, beta2 = self.betas
-        bias_correction1 = 1 - beta1**self.step_count
-        bias_correction2_sqrt = (1 - beta2**self.step_count) ** 0.5
-        for param, exp_avg, exp_avg_sq in zip(self.params, self.exp_avgs, self.exp_avg_sqs, strict=True):
-            grad = param.grad
-            assert grad is not None
-            exp_avg.lerp_(grad, 1 - beta1)
-            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-            denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
-            step_size = (self.lr / -bias_correction1).view(-1, *([1] * (param.dim() - 1)))
-            param.addcdiv_(exp_avg * step_size, denom)
-
-    def _fused_step(self, exp_avgs: list[th.Tensor], exp_avg_sqs: list[th.Tensor], steps: list[th.Tensor]) -> None:
-        """What ``torch.optim.Adam(fused=True).step()`` does on the CPU (``torch.optim.adam._fused_adam``), called directly."""
-        assert self.torch_adam is not None
-        group = self.torch_adam.param_groups[0]
-        grads = [param.grad for param in self.params]
-        if any(grad is None for grad in grads):  # torch skips those parameters
-            self.torch_adam.step()
-            return
-        beta1, beta2 = group["betas"]
-        th._foreach_add_(steps, 1)
-        th._fused_adam_(
-            self.params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            amsgrad=False,
-            lr=group["lr"],
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=0.0,
-            eps=group["eps"],
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
-
-    def moments(self, i: int) -> tuple[th.Tensor, th.Tensor]:
-        """The first and second moments of parameter ``i`` (zeros before the first step)."""
-        if self.torch_adam is not None:
-            state = self.torch_adam.state.get(self.params[i])
-            if not state:
-                return self.exp_avgs[i], self.exp_avg_sqs[i]
-            return state["exp_avg"], state["exp_avg_sq"]
-        return self.exp_avgs[i], self.exp_avg_sqs[i]
-
-    def state_dict(self) -> dict:
-        """The optimizer's state (moments and step count)."""
-        return {
-            "torch_adam": None if self.torch_adam is None else self.torch_adam.state_dict(),
-            "exp_avgs": self.exp_avgs,
-            "exp_avg_sqs": self.exp_avg_sqs,
-            "step": self.step_count,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        """
-        Restore a state from :meth:`state_dict`.
-
-        :param state: the state
-        """
-        if self.torch_adam is not None:
-            self.torch_adam.load_state_dict(state["torch_adam"])
-            self._fused_state = None  # new state tensors
-        for tensor, saved in zip(self.exp_avgs + self.exp_avg_sqs, state["exp_avgs"] + state["exp_avg_sqs"], strict=True):
-            tensor.copy_(saved)
-        self.step_count = int(state["step"])
-
-    def member_state(self, k: int) -> list[dict[str, th.Tensor]]:
-        """
-        Member k's Adam state per SB3 parameter (``q_net.parameters()`` order, SB3's shapes), for a torch Adam.
-
-        :param k: the member
-        :return: one ``{"step", "exp_avg", "exp_avg_sq"}`` per parameter
-        """
-        states = []
-        for i, param in enumerate(self.params):
-            exp_avg, exp_avg_sq = self.moments(i)
-            # weights are stored (in, out), SB3's are (out, in); biases (1, out), SB3's (out,)
-            to_sb3 = (lambda t: t[k].T) if i % 2 == 0 else (lambda t: t[k, 0])
-            assert param.dim() == 3
-            states.append(
-                {
-                    "step": th.tensor(float(self.step_count)),
-                    # contiguous, as torch's Adam makes its own state: its fused kernel walks the moments in the
-                    # parameter's memory order, so a transposed copy would pair each weight with another's moments
-                    "exp_avg": to_sb3(exp_avg).clone(memory_format=th.contiguous_format),
-                    "exp_avg_sq": to_sb3(exp_avg_sq).clone(memory_format=th.contiguous_format),
-                }
-            )
-        return states
-
-
-def clip_member_grad_norms(grads: list[th.Tensor], max_norm: float) -> th.Tensor:
-    """
-    Scale each member's gradients as ``clip_grad_norm_`` does, with that member's own norm.
-
-    ``coef = min(1, max_norm / (‖g_k‖ + 1e-6))``, ‖g_k‖ the 2-norm of the per-tensor norms of member k's gradients.
-
-    :param grads: stacked (K, ...) gradients, modified in place
-    :param max_norm: the maximum norm
-    :return: the norms before clipping, shape (K,)
-    """
-    per_tensor = th.stack([th.linalg.vector_norm(grad, dim=tuple(range(1, grad.dim()))) for grad in grads])
-    norms = th.linalg.vector_norm(per_tensor, dim=0)
-    coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
-    if coef.device.type == "cpu" and bool((coef == 1.0).all()):
-        return norms  # multiplying by 1 changes nothing: skip a pass over every gradient
-    for grad in grads:
-        grad.mul_(coef.view(-1, *([1] * (grad.dim() - 1))))
-    return norms
+        if tau == 1.0:
+            self.storage.copy_(other.storage)
+        else:
+            self.storage.mul_(1 - tau).add_(other.storage, alpha=tau)
