@@ -18,7 +18,6 @@ rewrites the rows after it, and gives the datasets of an uninterrupted run (``te
 one with SIGKILL).
 """
 
-import io
 import json
 import os
 from collections.abc import Sequence
@@ -29,6 +28,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from sb3_dbrm.fleet.checkpoint_files import load_state, save_state
 from sb3_dbrm.fleet.envs import make_fleet_env
 from sb3_dbrm.fleet.fleet import Fleet
 from sb3_dbrm.fleet.progress import atomic_write, write_progress
@@ -258,7 +258,7 @@ def _act(
     checkpoint = None if folder is None else folder / ACTING_CHECKPOINT
     step, observations = 0, np.zeros(0)
     if checkpoint is not None and checkpoint.exists() and not records.fresh:
-        state = th.load(checkpoint, weights_only=False)
+        state = load_state(checkpoint)
         if state["describe"] == describe:
             step, observations = int(state["step"]), state["observations"]
             env.set_state(state["env"])
@@ -312,6 +312,4 @@ def _read(path: Path) -> Any:
 
 
 def _atomic_save(state: dict[str, Any], path: Path) -> None:
-    buffer = io.BytesIO()
-    th.save(state, buffer)
-    atomic_write(path, buffer.getvalue())
+    save_state(state, path)

@@ -39,6 +39,7 @@ from sb3_dbrm.dsbrm import DSBRM
 from sb3_dbrm.fleet.backprop import StackedBackprop, huber_loss_and_grad, squared_loss_and_grad
 from sb3_dbrm.fleet.backprop import supports as supports_backprop
 from sb3_dbrm.fleet.buffers import FleetBatch, FleetDoubleBatch, FleetReplayBuffer, MemberStreams
+from sb3_dbrm.fleet.checkpoint_files import load_state, save_state
 from sb3_dbrm.fleet.envs import ActionNoise, BatchedFleetEnv, make_fleet_env
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
 from sb3_dbrm.fleet.logs import MemberLogs
@@ -896,18 +897,8 @@ class Fleet:
             state["env"] = self.env.get_state()
             state["episode"] = (self._observations, self._episode_returns, self._episode_lengths)
         folder = Path(checkpoint_dir)
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / CHECKPOINT_FILE
-        tmp = folder / f".{CHECKPOINT_FILE}.{os.getpid()}.tmp"
-        try:
-            with open(tmp, "wb") as file:
-                th.save(state, file)
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        # atomic, the checkpoint it replaces kept beside it (fleet_checkpoint.pt.prev)
+        path = save_state(state, folder / CHECKPOINT_FILE)
         # what a plan reads, without the buffers
         write_progress(folder, self.mode, self.num_timesteps, self._total, state["seconds"])
         return path
@@ -923,7 +914,8 @@ class Fleet:
         self._total, self._evaluation = total, evaluation
         if checkpoint_dir is None or not (Path(checkpoint_dir) / CHECKPOINT_FILE).exists():
             return False
-        state = th.load(Path(checkpoint_dir) / CHECKPOINT_FILE, map_location=self.device, weights_only=False)
+        # a file that cannot be read is an error naming it, never a fresh start
+        state = load_state(Path(checkpoint_dir) / CHECKPOINT_FILE, map_location=self.device)
         if state.get("version") != CHECKPOINT_VERSION or state["fingerprint"] != self.fingerprint():
             raise ValueError(f"{checkpoint_dir} holds the checkpoint of another fleet: use another checkpoint_dir")
         if state["mode"] != mode or state["total"] != total:
