@@ -23,6 +23,7 @@ import pandas as pd
 
 from sb3_dbrm.experiments.results import write_csv
 from sb3_dbrm.experiments.spec import SweepSpec
+from sb3_dbrm.experiments.tables import BIAS_SCHEMA, DRIFT_SCHEMA, RESULTS_SCHEMA, RUNS_SCHEMA, read_table
 
 RESULTS_FILE = "results.csv"
 RUNS_FILE = "runs.csv"
@@ -31,8 +32,12 @@ DRIFT_FILE = "drift.csv"
 KEY = ["sweep", "run_id"]
 
 
+SCHEMAS = {RESULTS_FILE: RESULTS_SCHEMA, RUNS_FILE: RUNS_SCHEMA, BIAS_FILE: BIAS_SCHEMA, DRIFT_FILE: DRIFT_SCHEMA}
+
+
 def _read(path: Path) -> pd.DataFrame:
-    return pd.read_csv(path) if path.exists() and path.stat().st_size > 0 else pd.DataFrame()
+    # checked row by row: a row that does not parse is an error naming the file and line, a torn last line dropped
+    return read_table(path, SCHEMAS[path.name])
 
 
 @dataclass

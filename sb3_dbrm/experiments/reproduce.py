@@ -55,6 +55,7 @@ from sb3_dbrm.experiments.sweep import (
     SweepReport,
     run_sweeps,
 )
+from sb3_dbrm.experiments.tables import TableError
 from sb3_dbrm.reports.sections import steps_text
 from sb3_dbrm.reports.stats import CONFIDENCE, N_RESAMPLES
 
@@ -820,7 +821,7 @@ def main(argv: list[str] | None = None) -> int:
             progress=not args.no_progress,
             envs=envs,
         )
-    except SpecError as error:
+    except (SpecError, TableError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     for section in sections:

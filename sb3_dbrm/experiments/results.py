@@ -26,6 +26,7 @@ import pandas as pd
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
 from sb3_dbrm.experiments.spec import RunConfig
 from sb3_dbrm.experiments.storage import DONE_FILE, atomic_write_bytes
+from sb3_dbrm.experiments.tables import RESULTS_SCHEMA, read_table
 
 RESULTS_FILE = "results.csv"
 TRAIN_SCALARS = {"loss": "train/loss", "bellman_residual": "train/bellman_residual"}
@@ -130,7 +131,7 @@ def collect_results(sweep_folder: str | os.PathLike, run_ids: list[str] | None =
         wanted = set(run_ids)
         folders = [folder for folder in folders if folder.name in wanted]
     frames = [
-        pd.read_csv(folder / RESULTS_FILE)
+        read_table(folder / RESULTS_FILE, RESULTS_SCHEMA)
         for folder in folders
         if (folder / DONE_FILE).exists() and (folder / RESULTS_FILE).exists()
     ]
