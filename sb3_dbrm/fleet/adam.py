@@ -92,7 +92,8 @@ class StackedAdam:
             if self._fused_state is None or self.params[0].device.type != "cpu":
                 self.torch_adam.step()  # makes the state on its first step
                 states = [self.torch_adam.state[param] for param in self.params]
-                self._fused_state = tuple([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq", "step"))
+                firsts, seconds, counts = ([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq", "step"))
+                self._fused_state = (firsts, seconds, counts)
                 return
             grads = [param.grad for param in self.params]
             if any(grad is None for grad in grads):  # torch skips those parameters

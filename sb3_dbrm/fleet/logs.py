@@ -99,9 +99,9 @@ class MemberLogs:
         for window, values in zip(self.episode_returns, state["episode_returns"], strict=True):
             window.clear()
             window.extend(values)
-        for window, values in zip(self.episode_lengths, state["episode_lengths"], strict=True):
-            window.clear()
-            window.extend(values)
+        for lengths, values in zip(self.episode_lengths, state["episode_lengths"], strict=True):
+            lengths.clear()
+            lengths.extend(values)
 
     def close(self) -> None:
         """Close the event files."""

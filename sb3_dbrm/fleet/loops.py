@@ -116,7 +116,8 @@ class FleetLoops(FleetCheckpoints):
             assert isinstance(self.env, BatchedFleetEnv)
             # DSBRM's s'' ~ P(s, a): from the state before the step and the commanded action, with its own noise
             # draw, before the env steps (as DoubleSampleWrapper draws it from a snapshot)
-            second = self.env.sample_next(actions, self._second_noise)
+            second_observations, second_rewards, second_terminated = self.env.sample_next(actions, self._second_noise)
+            second = (second_observations, second_rewards, second_terminated)
         next_observations, rewards, terminated, truncated = self.env.step(actions)
         self.num_timesteps += 1
         self._episode_returns += rewards
@@ -212,7 +213,7 @@ class FleetLoops(FleetCheckpoints):
         # a dataset given to several members (the same object, or the same path) is stored once, in one row
         keys = [id(item) if isinstance(item, TransitionDataset) else os.fspath(item) for item in items]
         row_of: dict[Any, int] = {}
-        firsts = []  # the first member given each distinct dataset
+        firsts: list[TransitionDataset | str | os.PathLike] = []  # the first member given each distinct dataset
         for key, item in zip(keys, items, strict=True):
             if key not in row_of:
                 row_of[key] = len(firsts)
@@ -271,8 +272,10 @@ class FleetLoops(FleetCheckpoints):
             self.save_checkpoint(checkpoint_dir)
 
     def _tb_folders(self, tensorboard_log: Any) -> list[str | os.PathLike] | None:
-        if tensorboard_log is None or isinstance(tensorboard_log, (list, tuple)):
-            return tensorboard_log
+        if tensorboard_log is None:
+            return None
+        if isinstance(tensorboard_log, (list, tuple)):
+            return list(tensorboard_log)
         return [Path(tensorboard_log) / name for name in self.names]
 
     @staticmethod

@@ -49,7 +49,8 @@ class FleetCheckpoints(FleetUpdate):
         :param checkpoint_dir: the folder
         :return: the checkpoint's path
         """
-        assert self.buffer is not None
+        assert self.buffer is not None and self.mode is not None, "a checkpoint is written during a run"
+        seconds = self.elapsed_seconds
         state = {
             "version": CHECKPOINT_VERSION,
             "fingerprint": self.fingerprint(),
@@ -69,7 +70,7 @@ class FleetCheckpoints(FleetUpdate):
             "terminations": self.terminations,
             "evaluation": self._evaluation_state,
             "second_noise": None if self._second_noise is None else self._second_noise.get_state(),
-            "seconds": self.elapsed_seconds,
+            "seconds": seconds,
         }
         if self.mode == "online":
             state["env"] = self.env.get_state()
@@ -78,7 +79,7 @@ class FleetCheckpoints(FleetUpdate):
         # atomic, the checkpoint it replaces kept beside it (fleet_checkpoint.pt.prev)
         path = save_state(state, folder / CHECKPOINT_FILE)
         # what a plan reads, without the buffers
-        write_progress(folder, self.mode, self.num_timesteps, self._total, state["seconds"])
+        write_progress(folder, self.mode, self.num_timesteps, self._total, seconds)
         return path
 
     @property

@@ -5,7 +5,7 @@ A fleet's settings and its construction: the arguments checked, the SB3 class's 
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -13,8 +13,9 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.torch_layers import FlattenExtractor
-from stable_baselines3.common.type_aliases import TrainFrequencyUnit
+from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule, get_device
+from stable_baselines3.dqn.policies import QNetwork
 
 from sb3_dbrm.common.heads import QHeadNetwork, QHeadPolicy
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
@@ -80,6 +81,12 @@ def make_member_env(env_id: str, noise_level: float = 0.0, max_episode_steps: in
     """
     env = gym.make(env_id) if max_episode_steps is None else gym.make(env_id, max_episode_steps=max_episode_steps)
     return RandomActionWrapper(env, noise_level) if noise_level > 0 else env
+
+
+def _loss_of(model: DQN) -> str:
+    """The loss of a DBRM, PNormDBRM or DSBRM model (typed as the DQN it derives from)."""
+    assert isinstance(model, DBRM)
+    return str(model.loss)
 
 
 class FleetSettings:
@@ -209,7 +216,9 @@ class FleetSettings:
         for model in self.templates:
             if callable(model.learning_rate):
                 raise ValueError("the fleet takes a constant `learning_rate` (vary it per member), not a schedule")
-        if template.train_freq.unit != TrainFrequencyUnit.STEP:
+        # SB3 converts the argument to a TrainFreq (_convert_train_freq), but annotates the attribute as the argument
+        train_freq = cast(TrainFreq, template.train_freq)
+        if train_freq.unit != TrainFrequencyUnit.STEP:
             raise ValueError("the fleet's `train_freq` counts steps: members' episodes end at different steps")
         if set(template.replay_buffer_kwargs) - {"handle_timeout_termination"}:
             raise ValueError("the fleet's `replay_buffer_kwargs` may only hold `handle_timeout_termination`")
@@ -225,7 +234,7 @@ class FleetSettings:
         self.observation_space, self.action_space = template.observation_space, template.action_space
         self.buffer_size, self.batch_size = int(template.buffer_size), int(template.batch_size)
         self.learning_starts, self.gamma = int(template.learning_starts), float(template.gamma)
-        self.train_freq = int(template.train_freq.frequency)
+        self.train_freq = int(train_freq.frequency)
         self.gradient_steps = int(template.gradient_steps) if template.gradient_steps >= 1 else self.train_freq
         self.max_grad_norm = float(template.max_grad_norm)
         self.handle_timeout_termination = bool(template.replay_buffer_kwargs.get("handle_timeout_termination", True))
@@ -236,7 +245,7 @@ class FleetSettings:
         q_learning = self.algo in Q_LEARNING
         self.target_update_interval = int(template.target_update_interval) if q_learning else None
         self.tau = float(template.tau) if q_learning else None
-        self.loss = "huber" if q_learning else template.loss
+        self.loss = "huber" if q_learning else _loss_of(template)
         policy = template.policy
         linears = member_linears(policy.q_net)
         self.activation_fn = policy.activation_fn
@@ -277,6 +286,7 @@ class FleetSettings:
                 policy = template.policy_class(  # type: ignore[call-arg]
                     template.observation_space, template.action_space, template.lr_schedule, **template.policy_kwargs
                 )
+            assert isinstance(policy.q_net, QNetwork)
             self.q_net.load_member(member, policy.q_net)
         self.q_target: StackedQNetwork | None = None
         if self.algo in Q_LEARNING:

@@ -92,13 +92,14 @@ class FleetUpdate(FleetSettings):
         two_sided = self.q_target is None  # DBRM: Q(s, ·) and Q(s', ·) of the online network in one pass
         # Double DQN needs the online network's Q(s', ·) too (no gradient flows through it)
         both = two_sided or self.algo == "double_dqn"
-        double = isinstance(batch, FleetDoubleBatch)  # DSBRM: Q(s'', ·) in the same pass
+        double_batch = batch if isinstance(batch, FleetDoubleBatch) else None  # DSBRM: Q(s'', ·) in the same pass
+        double = double_batch is not None
         inputs = self._backprop.inputs((3 if double else 2 if both else 1) * b, batch.observations)
         inputs[:, :b].copy_(batch.observations)
         if both:
             inputs[:, b : 2 * b].copy_(batch.next_observations)
-        if double:
-            inputs[:, 2 * b :].copy_(batch.second_next_observations)
+        if double_batch is not None:
+            inputs[:, 2 * b :].copy_(double_batch.second_next_observations)
         q_all = self._backprop.forward()
         q_values = q_all[:, :b]
         if two_sided:
@@ -114,10 +115,10 @@ class FleetUpdate(FleetSettings):
         current_q = q_values.gather(2, batch.actions)
         bootstrap = (1 - batch.dones) * self.gamma
         delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
-        if double:
+        if double_batch is not None:
             second_max, second_argmax = q_all[:, 2 * b :].max(dim=2, keepdim=True)
-            second_bootstrap = (1 - batch.second_dones) * self.gamma
-            second_delta = (current_q - batch.second_rewards - second_bootstrap * second_max).view(k, b)
+            second_bootstrap = (1 - double_batch.second_dones) * self.gamma
+            second_delta = (current_q - double_batch.second_rewards - second_bootstrap * second_max).view(k, b)
             # mean δ'·δ'': each residual's gradient is the other's value over B
             losses = (delta * second_delta).mean(dim=1)
             grad_delta, grad_second = (second_delta / b).unsqueeze(2), (delta / b).unsqueeze(2)

@@ -30,7 +30,7 @@ class FleetEnv(ABC):
         self,
         env_id: str,
         seeds: Sequence[int],
-        noise_levels: Sequence[float] | float,
+        noise_levels: Sequence[float] | np.ndarray | float,
         max_episode_steps: int | None,
         observation_space: spaces.Space,
         action_space: spaces.Discrete,
@@ -135,7 +135,7 @@ def _check_level(level: Any, name: str) -> float:
     return float(level)
 
 
-def _check_noise_levels(noise_levels: Sequence[float] | float, n_members: int) -> np.ndarray:
+def _check_noise_levels(noise_levels: Sequence[float] | np.ndarray | float, n_members: int) -> np.ndarray:
     if isinstance(noise_levels, (str, bytes)):
         raise ValueError(f"noise_levels must be a number or a sequence of numbers in [0, 1], got {noise_levels!r}")
     if isinstance(noise_levels, np.ndarray) and noise_levels.ndim == 0:

@@ -35,7 +35,7 @@ def _noisy_id_levels(levels: np.ndarray, kwarg_level: Any) -> np.ndarray:
 def make_fleet_env(
     env_id: str,
     seeds: Sequence[int],
-    noise_levels: Sequence[float] | float = 0.0,
+    noise_levels: Sequence[float] | np.ndarray | float = 0.0,
     max_episode_steps: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
 ) -> FleetEnv:

@@ -31,7 +31,7 @@ class MountainCarFleetEnv(BatchedFleetEnv):
     def __init__(
         self,
         seeds: Sequence[int],
-        noise_levels: Sequence[float] | float = 0.0,
+        noise_levels: Sequence[float] | np.ndarray | float = 0.0,
         max_episode_steps: int | None = None,
         env_id: str | None = None,
         goal_velocity: float = 0,

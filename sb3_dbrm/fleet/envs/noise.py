@@ -55,7 +55,9 @@ class ActionNoise:
         self.levels = np.array(noise_levels, dtype=np.float64)
         self.members = np.flatnonzero(self.levels > 0)
         self.member_levels = self.levels[self.members]
-        self.generators = [np.random.default_rng(np.random.SeedSequence(seeds[k], spawn_key=stream)) for k in self.members]
+        self.generators = [
+            np.random.default_rng(np.random.SeedSequence(seeds[int(k)], spawn_key=stream)) for k in self.members
+        ]
         self.block_size = block_size
         n_noisy = len(self.members)
         self.buffer = np.zeros((n_noisy, block_size), dtype=np.uint64)
@@ -77,7 +79,7 @@ class ActionNoise:
             return executed
         # a step takes at most two raw outputs of a member (one more per rare Lemire rejection)
         if self.position.max() > self.block_size - 2:
-            self._refill(np.flatnonzero(self.position > self.block_size - 2))
+            self._refill(np.flatnonzero(self.position > self.block_size - 2).tolist())
         raw = self.buffer.reshape(-1)
         index = self._offsets + self.position
         uniform = (raw.take(index) >> 11).astype(np.float64) * _DOUBLE_SCALE
@@ -96,7 +98,7 @@ class ActionNoise:
         if self.threshold:
             for i in np.flatnonzero(replaced & ((product & _UINT32_MASK) < self.threshold)):  # probability ~ n / 2**32
                 while (int(product[i]) & _UINT32_MASK) < self.threshold:
-                    product[i] = self._next_uint32(i) * self.n
+                    product[i] = self._next_uint32(int(i)) * self.n
         draws = self.start + (product >> 32).astype(np.int64)
         executed[self.members] = np.where(replaced, draws, actions[self.members])
         return executed

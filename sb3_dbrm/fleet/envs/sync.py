@@ -34,22 +34,23 @@ class SyncFleetEnv(FleetEnv):
         self,
         env_id: str,
         seeds: Sequence[int],
-        noise_levels: Sequence[float] | float = 0.0,
+        noise_levels: Sequence[float] | np.ndarray | float = 0.0,
         max_episode_steps: int | None = None,
         env_kwargs: dict[str, Any] | None = None,
     ) -> None:
         self._env_kwargs = dict(env_kwargs or {})
         if _check_max_episode_steps(max_episode_steps) is not None:
             self._env_kwargs["max_episode_steps"] = max_episode_steps
-        noise_levels = _check_noise_levels(noise_levels, len(_check_seeds(seeds)))
-        first = self._make_member(env_id, float(noise_levels[0]))
+        levels = _check_noise_levels(noise_levels, len(_check_seeds(seeds)))
+        first = self._make_member(env_id, float(levels[0]))
         if not isinstance(first.action_space, spaces.Discrete):
             first.close()
             raise TypeError(f"the fleet needs a Discrete action space, {env_id} has {first.action_space}")
-        self.envs: list[gym.Env] = [first, *(self._make_member(env_id, float(level)) for level in noise_levels[1:])]
+        self.envs: list[gym.Env] = [first, *(self._make_member(env_id, float(level)) for level in levels[1:])]
         limit = first.spec.max_episode_steps if first.spec is not None else max_episode_steps
-        super().__init__(env_id, seeds, noise_levels, limit, first.observation_space, first.action_space)
+        super().__init__(env_id, seeds, levels, limit, first.observation_space, first.action_space)
         space = self.observation_space
+        assert space.shape is not None  # a gymnasium space's shape is None only for spaces without one
         self._observations = np.zeros((self.num_envs, *space.shape), dtype=space.dtype)
         self._seeded = np.zeros(self.num_envs, dtype=bool)
         self._needs_reset = np.ones(self.num_envs, dtype=bool)
