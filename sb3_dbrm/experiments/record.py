@@ -10,6 +10,10 @@ tidy files beside ``REPORT.md`` are committed, and a later invocation, on a fres
 - ``bias_terms.csv``: the bias term and ε_dtmn of each noise run's final model.
 - ``drift.csv``: the residuals along the trajectories of the drift analysis.
 
+Each file is read row by row against its columns (:mod:`sb3_dbrm.experiments.tables`): a row that does not parse,
+or a file of another table, stops the reproduction (exit 2) naming the file and line; a last line cut short by a
+killed write is dropped with a warning naming it.
+
 A section that needs a recorded run's model (a measurement not recorded yet) trains that run again: training is
 deterministic per seed on the CPU, so the run gives its recorded evaluations again, which is checked.
 """
