@@ -20,8 +20,16 @@ from sb3_dbrm.fleet.envs import (
 from sb3_dbrm.wrappers import RandomActionWrapper
 
 # gymnasium's Acrobot squares numpy scalars with libm's pow, which rounds about 0.1% of squares one
-# ulp away from x * x; over an episode that stays far below float32 resolution, hence the tolerance
-ATOL = 1e-6
+# ulp away from x * x; over an episode that stays near 1e-10 in the state, one float32 ulp of an observation at
+# most, hence Acrobot's tolerance; the other envs are bit-identical (the docs say so, the test holds them to it)
+ACROBOT_TOLERANCE = {"rtol": 2.4e-7, "atol": 1e-9}  # 2 float32 ulps of the value, or 1e-9 near 0
+
+
+def tolerance(env_id: str) -> dict[str, float]:
+    """The tolerance of an env's observations: none but Acrobot's ulps."""
+    return ACROBOT_TOLERANCE if "Acrobot" in env_id else {"rtol": 0.0, "atol": 0.0}
+
+
 N_MEMBERS = 16
 N_STEPS = 600
 SEEDS = [1000 + 7 * k for k in range(N_MEMBERS)]
@@ -86,7 +94,7 @@ def compare_with_single_envs(
         obs, rewards, terminated, truncated = fleet.step(actions)
         expected = [env.step(action) for env, action in zip(singles, actions, strict=True)]
         expected_obs = np.stack([step[0] for step in expected])
-        np.testing.assert_allclose(obs, expected_obs, rtol=0, atol=ATOL)
+        np.testing.assert_allclose(obs, expected_obs, **tolerance(env_id))
         np.testing.assert_array_equal(rewards, [step[1] for step in expected])
         np.testing.assert_array_equal(terminated, [step[2] for step in expected])
         np.testing.assert_array_equal(truncated, [step[3] for step in expected])
@@ -99,7 +107,7 @@ def compare_with_single_envs(
         for k in np.flatnonzero(done):
             expected_obs[k] = singles[k].reset()[0]
         np.testing.assert_array_equal(obs[done], expected_obs[done])
-        np.testing.assert_allclose(obs, expected_obs, rtol=0, atol=ATOL)
+        np.testing.assert_allclose(obs, expected_obs, **tolerance(env_id))
         n_terminated += int(terminated.sum())
         n_truncated += int(truncated.sum())
     return fleet, n_terminated, n_truncated
@@ -194,7 +202,7 @@ def test_the_default_noise_of_a_noisy_id_equals_gym_make_of_that_id():
         actions = rng.integers(3, size=len(seeds))
         obs = fleet.step(actions)[0]
         expected = [env.step(action) for env, action in zip(singles, actions, strict=True)]
-        np.testing.assert_allclose(obs, [step[0] for step in expected], rtol=0, atol=ATOL)
+        np.testing.assert_allclose(obs, [step[0] for step in expected], **ACROBOT_TOLERANCE)
         np.testing.assert_array_equal(fleet.executed_actions, [step[4]["executed_action"] for step in expected])
 
 
