@@ -59,6 +59,11 @@ def member_samples(batch: FleetDoubleBatch, k: int) -> DoubleSampleReplayBufferS
     )
 
 
+def stacked_member(tensors: list[th.Tensor], k: int) -> th.Tensor:
+    """Member k's entries of stacked (K, in, out) weights and (K, 1, out) biases, flat in SB3's order and shapes."""
+    return th.cat([(t[k].T if i % 2 == 0 else t[k, 0]).flatten() for i, t in enumerate(tensors)])
+
+
 def sb3_params(model: DSBRM) -> th.Tensor:
     return th.cat([param.detach().flatten() for param in model.q_net.parameters()])
 
@@ -93,9 +98,14 @@ def test_updates_equal_dsbrm_train(backprop: bool) -> None:
         for k, model in enumerate(models):
             model.replay_buffer.sample = lambda *args, k=k, batch=batch, **kwargs: member_samples(batch, k)
             model.train(gradient_steps=1, batch_size=fleet.batch_size)
-        if step in (0, 29):
-            for k, model in enumerate(models):
-                th.testing.assert_close(sb3_params(fleet.member(k)), sb3_params(model), rtol=0, atol=1e-6)
+        # every update: the weights, read from the fleet's own tensors, and Adam's moments (to 1e-4 of their scale)
+        for k, model in enumerate(models):
+            th.testing.assert_close(stacked_member(fleet.q_net.stacked_parameters(), k), sb3_params(model), rtol=0, atol=1e-6)
+            states = [model.policy.optimizer.state[param] for param in model.q_net.parameters()]
+            for index, key in enumerate(("exp_avg", "exp_avg_sq")):
+                mine = stacked_member([fleet.optimizer.moments(i)[index] for i in range(len(states))], k)
+                theirs = th.cat([state[key].flatten() for state in states])
+                th.testing.assert_close(mine, theirs, rtol=0, atol=1e-4 * float(theirs.abs().max()))
     assert {1, 4} <= clipped and not clipped & {0, 3}, "the test must clip some members and not others, at either β"
     # the loss is DSBRM's, not DBRM's mean δ'² (the second samples differ from the first)
     batch = random_double_batch(fleet, 99)
