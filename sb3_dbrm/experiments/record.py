@@ -10,6 +10,10 @@ tidy files beside ``REPORT.md`` are committed, and a later invocation, on a fres
 - ``bias_terms.csv``: the bias term and ε_dtmn of each noise run's final model.
 - ``drift.csv``: the residuals along the trajectories of the drift analysis.
 
+Each file is read row by row against its columns (:mod:`sb3_dbrm.experiments.tables`): a row that does not parse,
+or a file of another table, stops the reproduction (exit 2) naming the file and line; a last line cut short by a
+killed write is dropped with a warning naming it.
+
 A section that needs a recorded run's model (a measurement not recorded yet) trains that run again: training is
 deterministic per seed on the CPU, so the run gives its recorded evaluations again, which is checked.
 """
@@ -23,6 +27,7 @@ import pandas as pd
 
 from sb3_dbrm.experiments.results import write_csv
 from sb3_dbrm.experiments.spec import SweepSpec
+from sb3_dbrm.experiments.tables import BIAS_SCHEMA, DRIFT_SCHEMA, RESULTS_SCHEMA, RUNS_SCHEMA, read_table
 
 RESULTS_FILE = "results.csv"
 RUNS_FILE = "runs.csv"
@@ -31,8 +36,12 @@ DRIFT_FILE = "drift.csv"
 KEY = ["sweep", "run_id"]
 
 
+SCHEMAS = {RESULTS_FILE: RESULTS_SCHEMA, RUNS_FILE: RUNS_SCHEMA, BIAS_FILE: BIAS_SCHEMA, DRIFT_FILE: DRIFT_SCHEMA}
+
+
 def _read(path: Path) -> pd.DataFrame:
-    return pd.read_csv(path) if path.exists() and path.stat().st_size > 0 else pd.DataFrame()
+    # checked row by row: a row that does not parse is an error naming the file and line, a torn last line dropped
+    return read_table(path, SCHEMAS[path.name])
 
 
 @dataclass
