@@ -1,7 +1,8 @@
-"""The zoo command: rl-zoo3's scripts with dbrm and pnorm_dbrm, run as a user would, for a few hundred steps."""
+"""The zoo command: rl-zoo3's scripts with this package's algorithms, run as a user would, for a few hundred steps."""
 
 import argparse
 import importlib.metadata
+import importlib.util
 import re
 import shlex
 import subprocess
@@ -19,7 +20,7 @@ from rl_zoo3 import ALGOS
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from torch import nn
 
-from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm import DBRM, DSBRM, DoubleDQN, PNormDBRM
 from sb3_dbrm.zoo import HYPERPARAMS_DIR, ZooExperimentManager, hyperparams_path
 from sb3_dbrm.zoo.cli import main
 from sb3_dbrm.zoo.samplers import sample_dbrm_params, sample_pnorm_dbrm_params
@@ -148,6 +149,52 @@ def test_all_plots_and_record_video(trained, monkeypatch):
     (video,) = (trained / "videos").glob("*.mp4")
     assert video.name == "final-model-dbrm-CartPole-v1-step-0-to-step-20.mp4"
     assert video.read_bytes()[4:8] == b"ftyp" and video.stat().st_size > 2_000
+
+
+@pytest.mark.parametrize(
+    "algo, env_id, extra",
+    [
+        ("pnorm_dbrm", "CartPole-v1", ""),
+        # the training envs carry second samples (DoubleSampleWrapper inside Monitor); the evaluation env does not
+        ("dsbrm", "sb3_dbrm/NoisyCartPole-v1", "--env-kwargs noise_level:0.2"),
+        ("double_dqn", "CartPole-v1", f"-conf {shlex.quote(str(HYPERPARAMS_DIR / 'dqn.yml'))}"),
+    ],
+)
+def test_every_algorithm_trains_enjoys_and_plots(algo, env_id, extra, tmp_path, monkeypatch, capsys):
+    # In this process (the subprocess runs above show the command line works); dbrm's are the tests above
+    monkeypatch.chdir(tmp_path)
+    train = f"train --algo {algo} --env {env_id} {SHORT} --eval-freq 100 --eval-episodes 2 {PARAMS} {extra}"
+    assert main(shlex.split(train)) == 0
+    name = EnvironmentName(env_id)
+    assert (run_dir(tmp_path / "logs", algo, env_id) / f"{name}.zip").is_file()
+    if algo == "dsbrm":
+        assert f"Loading hyperparameters from: {hyperparams_path('dsbrm')}" in capsys.readouterr().out
+    assert main(shlex.split(f"enjoy --algo {algo} --env {env_id} -f logs -n 100 --no-render")) == 0
+    assert re.search(r"^\d+ Episodes\nMean reward: ", capsys.readouterr().out, re.MULTILINE)
+    if importlib.util.find_spec("seaborn") is None:
+        return
+    assert main(shlex.split(f"plot_train -a {algo} -e {env_id} -f logs -w 1 --savefig figures/train.png")) == 0
+    _assert_png(tmp_path / "figures" / "train.png")
+    assert main(shlex.split(f"all_plots -a {algo} -e {env_id} -f logs --no-display --savefig figures/eval.png")) == 0
+    assert algo.upper() in capsys.readouterr().out  # the results table's column
+    _assert_png(tmp_path / "figures" / "eval.png")
+
+
+def test_dsbrm_trains_on_second_samples(tmp_path, monkeypatch):
+    # In this process, to look at the envs the zoo built
+    monkeypatch.chdir(tmp_path)
+    manager = ZooExperimentManager(
+        argparse.Namespace(), "dsbrm", "sb3_dbrm/NoisyCartPole-v1", str(tmp_path / "logs"), n_timesteps=10, seed=0
+    )
+    train_env, eval_env = manager.create_envs(1), manager.create_envs(1, eval_env=True)
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_dbrm.wrappers import DoubleSampleWrapper
+
+    # Monitor outside, the second sample below it: the episode statistics see the first sample only
+    assert isinstance(train_env.envs[0], Monitor) and isinstance(train_env.envs[0].env, DoubleSampleWrapper)
+    assert train_env.env_is_wrapped(DoubleSampleWrapper) == [True]
+    assert eval_env.env_is_wrapped(DoubleSampleWrapper) == [False]
 
 
 def _assert_png(path: Path) -> None:
@@ -321,6 +368,8 @@ def test_conf_wins_over_the_project_default(tmp_path):
 
 def test_algorithms_and_search_spaces_are_registered():
     assert ALGOS["dbrm"] is DBRM and ALGOS["pnorm_dbrm"] is PNormDBRM
+    assert ALGOS["dsbrm"] is DSBRM and ALGOS["double_dqn"] is DoubleDQN
+    assert HYPERPARAMS_SAMPLER["dsbrm"] is sample_dbrm_params
     assert HYPERPARAMS_SAMPLER["dbrm"] is sample_dbrm_params
     assert HYPERPARAMS_SAMPLER["pnorm_dbrm"] is sample_pnorm_dbrm_params
 

@@ -1,8 +1,8 @@
 """
-The rl-zoo3 bridge: DBRM and PNormDBRM as rl-zoo3 algorithms, with the thesis's hyperparameters.
+The rl-zoo3 bridge: DBRM, PNormDBRM, DSBRM and Double DQN as rl-zoo3 algorithms, with the thesis's hyperparameters.
 
-Importing this package registers ``dbrm`` and ``pnorm_dbrm`` in ``rl_zoo3.ALGOS`` and their search
-spaces; ``python -m sb3_dbrm.zoo train --algo dbrm --env CartPole-v1`` runs rl-zoo3's ``train`` with them.
+Importing this package registers ``dbrm``, ``pnorm_dbrm``, ``dsbrm`` and ``double_dqn`` in ``rl_zoo3.ALGOS``
+and their search spaces; ``python -m sb3_dbrm.zoo train --algo dbrm --env CartPole-v1`` runs rl-zoo3's ``train`` with them.
 """
 
 from sb3_dbrm.zoo.exp_manager import ZooExperimentManager

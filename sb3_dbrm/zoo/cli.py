@@ -1,7 +1,7 @@
 """
 ``python -m sb3_dbrm.zoo COMMAND [rl-zoo3 flags]`` (console script ``sb3-dbrm-zoo``).
 
-Runs rl-zoo3's own scripts with ``dbrm`` and ``pnorm_dbrm`` registered as algorithms, this
+Runs rl-zoo3's own scripts with ``dbrm``, ``pnorm_dbrm``, ``dsbrm`` and ``double_dqn`` registered as algorithms, this
 project's YAML files as their default hyperparameters, and ``sb3_dbrm`` imported (so its env ids
 are registered, as ``--gym-packages sb3_dbrm`` would). Every rl-zoo3 flag keeps its meaning.
 """
@@ -30,7 +30,7 @@ PROG = "sb3-dbrm-zoo"
 
 USAGE = f"""usage: {PROG} COMMAND [rl-zoo3 flags]   (or: python -m sb3_dbrm.zoo COMMAND ...)
 
-commands (rl-zoo3's scripts, with dbrm and pnorm_dbrm registered; COMMAND -h for the flags):
+commands (rl-zoo3's scripts, with dbrm, pnorm_dbrm, dsbrm and double_dqn registered; COMMAND -h for the flags):
   train             train, or search hyperparameters with -optimize
   enjoy             run a trained agent
   record_video      record a video of a trained agent
@@ -205,7 +205,7 @@ def _plot(command: str, args: list[str]) -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     for figure in figures:
         # One figure keeps the name given; several are told apart by their titles
-        label = re.sub(r"[^A-Za-z0-9.-]+", "_", figure.get_label()).strip("_")
+        label = re.sub(r"[^A-Za-z0-9.-]+", "_", str(figure.get_label())).strip("_")
         target = path if len(figures) == 1 else path.with_name(f"{path.stem}-{label or figure.number}{path.suffix}")
         figure.savefig(target)
         print(f"Saved {target}")

@@ -8,11 +8,15 @@ import time
 from typing import Any
 
 import optuna
+import rl_zoo3.exp_manager
 import sqlalchemy.exc
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.utils import ALGOS
+from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_dbrm.dsbrm import DSBRM
+from sb3_dbrm.wrappers.double_sample import DoubleSampleWrapper
 from sb3_dbrm.zoo.registry import ZOO_ALGOS, hyperparams_path
 from sb3_dbrm.zoo.validation import (
     FLAG_MINIMUMS,
@@ -28,8 +32,10 @@ class ZooExperimentManager(ExperimentManager):
     """
     rl-zoo3's :class:`~rl_zoo3.exp_manager.ExperimentManager`, with these changes:
 
-    - for this project's algorithms (``dbrm``, ``pnorm_dbrm``) the default hyperparameter file is
+    - for this project's algorithms (``dbrm``, ``pnorm_dbrm``, ``dsbrm``) the default hyperparameter file is
       the one shipped in ``sb3_dbrm/hyperparams/`` (an explicit ``-conf`` still wins);
+    - DSBRM's training envs are wrapped in :class:`~sb3_dbrm.wrappers.DoubleSampleWrapper` inside ``Monitor``
+      (as DSBRM wraps a single env itself), so that they carry second samples; its evaluation envs are not;
     - the entry is checked against the algorithm's constructor before the log folder is created
       (:mod:`sb3_dbrm.zoo.validation`), and a refused entry raises :class:`ZooConfigError`;
     - if setting up fails all the same, the run folder it created is removed again;
@@ -38,10 +44,10 @@ class ZooExperimentManager(ExperimentManager):
     Takes the same arguments as rl-zoo3's.
     """
 
-    def __init__(self, *args: Any, config: str | None = None, **kwargs: Any) -> None:
-        super().__init__(*args, config=config, **kwargs)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
         check_flags({name: getattr(self, name) for name in FLAG_MINIMUMS})
-        if config is None and self.algo in ZOO_ALGOS:
+        if kwargs.get("config") is None and self.algo in ZOO_ALGOS:
             self.config = str(hyperparams_path(self.algo))
 
     @property
@@ -94,6 +100,21 @@ class ZooExperimentManager(ExperimentManager):
                     with contextlib.suppress(OSError):
                         os.rmdir(path)
             raise
+
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
+        if eval_env or not issubclass(ALGOS[self.algo], DSBRM):
+            return super().create_envs(n_envs, eval_env, no_log)
+        make_vec_env = rl_zoo3.exp_manager.make_vec_env
+
+        def double_sampled(env_id: Any, *args: Any, **kwargs: Any) -> VecEnv:
+            # rl-zoo3 passes a callable that makes the bare env; Monitor and env_wrapper go around this one
+            return make_vec_env(lambda **env_kwargs: DoubleSampleWrapper(env_id(**env_kwargs)), *args, **kwargs)
+
+        rl_zoo3.exp_manager.make_vec_env = double_sampled
+        try:
+            return super().create_envs(n_envs, eval_env, no_log)
+        finally:
+            rl_zoo3.exp_manager.make_vec_env = make_vec_env
 
     def hyperparameters_optimization(self) -> None:
         if self.storage is not None and not self.storage.endswith(".log"):  # a .log path is a journal file

@@ -8,6 +8,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_dbrm.dbrm import DBRM
 from sb3_dbrm.double_dqn import DoubleDQN
+from sb3_dbrm.dsbrm import DSBRM
 from sb3_dbrm.pnorm_dbrm import PNormDBRM
 from sb3_dbrm.zoo.samplers import convert_dbrm_params, sample_dbrm_params, sample_pnorm_dbrm_params
 
@@ -18,17 +19,20 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 ZOO_ALGOS: dict[str, type[BaseAlgorithm]] = {
     "dbrm": DBRM,
     "pnorm_dbrm": PNormDBRM,
+    "dsbrm": DSBRM,
 }
 # rl-zoo3 name -> algorithm with no hyperparameter file here: it takes DQN's (-conf "$(sb3-dbrm-zoo hyperparams-path dqn)")
 EXTRA_ALGOS: dict[str, type[BaseAlgorithm]] = {"double_dqn": DoubleDQN}
 
 
 def register_algos() -> None:
-    """Add DBRM, PNormDBRM and DoubleDQN to rl-zoo3's algorithms, search spaces and trial-parameter converters."""
+    """Add DBRM, PNormDBRM, DSBRM and DoubleDQN to rl-zoo3's algorithms, search spaces and trial-parameter converters."""
     ALGOS.update(ZOO_ALGOS)
     ALGOS.update(EXTRA_ALGOS)
+    # DSBRM searches DBRM's space (it has DBRM's parameters, less ``loss``, which DBRM's space does not sample)
     HYPERPARAMS_SAMPLER.update({"dbrm": sample_dbrm_params, "pnorm_dbrm": sample_pnorm_dbrm_params})
-    HYPERPARAMS_CONVERTER.update({"dbrm": convert_dbrm_params, "pnorm_dbrm": convert_dbrm_params})
+    HYPERPARAMS_SAMPLER["dsbrm"] = sample_dbrm_params
+    HYPERPARAMS_CONVERTER.update({name: convert_dbrm_params for name in ("dbrm", "pnorm_dbrm", "dsbrm")})
     # Double DQN searches DQN's space
     HYPERPARAMS_SAMPLER["double_dqn"] = HYPERPARAMS_SAMPLER["dqn"]
     HYPERPARAMS_CONVERTER["double_dqn"] = HYPERPARAMS_CONVERTER["dqn"]
@@ -38,7 +42,7 @@ def hyperparams_path(algo: str) -> Path:
     """
     This project's hyperparameter file for an algorithm.
 
-    :param algo: ``dbrm``, ``pnorm_dbrm`` or ``dqn`` (the thesis's Q-learning baseline), or ``dbrm_tuned``
+    :param algo: ``dbrm``, ``pnorm_dbrm``, ``dsbrm`` or ``dqn`` (the thesis's Q-learning baseline), or ``dbrm_tuned``
         (the tuned DBRM profile, beyond the thesis; train it with ``--algo dbrm -conf``)
     :return: the path of ``<algo>.yml`` inside the installed package
     """

@@ -38,7 +38,7 @@ def convert_dbrm_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
 
 
 def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
-    params = {
+    params: dict[str, Any] = {
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
         # 16 to 256; the thesis's 32 is 2**5
         "batch_size_pow": trial.suggest_int("batch_size_pow", 4, 8),

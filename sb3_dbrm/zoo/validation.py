@@ -228,7 +228,8 @@ def check_constructor_args(algo: str, algo_class: type[BaseAlgorithm], hyperpara
         try:
             # the rules DBRM's constructor applies, for DQN too (which would take gamma=2)
             check_dqn_params(kwargs)
-            algo_class(env=None, verbose=0, _init_setup_model=False, **kwargs)
+            # SB3 builds an algorithm without an env (its own load() does), though its annotation of env says otherwise
+            algo_class(env=None, verbose=0, _init_setup_model=False, **kwargs)  # type: ignore[arg-type]
         except (ValueError, TypeError, AssertionError) as error:
             raise ZooConfigError(f"{where}: {algo} rejects these hyperparameters: {error}") from error
 
