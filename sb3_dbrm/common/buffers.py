@@ -95,8 +95,8 @@ class DoubleSampleReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        seconds = [info.get(SECOND_SAMPLE_KEY) for info in infos]
-        if any(second is None for second in seconds):
+        seconds: list[dict[str, Any]] = [info[SECOND_SAMPLE_KEY] for info in infos if SECOND_SAMPLE_KEY in info]
+        if len(seconds) < len(infos):
             raise ValueError(
                 f"a transition without a second sample (info[{SECOND_SAMPLE_KEY!r}]): double sampling needs every "
                 "step to come from an env wrapped in sb3_dbrm.wrappers.DoubleSampleWrapper (DSBRM wraps the envs "
@@ -110,7 +110,8 @@ class DoubleSampleReplayBuffer(ReplayBuffer):
             self.second_timeouts[self.pos] = [second["truncated"] and not second["terminated"] for second in seconds]
         super().add(obs, next_obs, action, reward, done, infos)  # moves self.pos on
 
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> DoubleSampleReplayBufferSamples:
+    # A NamedTuple cannot subclass SB3's ReplayBufferSamples; its first six fields are the same
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> DoubleSampleReplayBufferSamples:  # type: ignore[override]
         # Sample randomly the env idx (one draw for both samples: they are of the same transition)
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
 
@@ -123,17 +124,21 @@ class DoubleSampleReplayBuffer(ReplayBuffer):
             # Only use dones that are not due to timeouts (timeouts stay 0 without handle_timeout_termination)
             return (done[batch_inds, env_indices] * (1 - timeouts[batch_inds, env_indices])).reshape(-1, 1)
 
-        first = (
-            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
-            self.actions[batch_inds, env_indices, :],
-            self._normalize_obs(next_obs, env),
-            dones(self.dones, self.timeouts),
-            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+        def observations(array: np.ndarray) -> th.Tensor:
+            normalized = self._normalize_obs(array, env)
+            assert isinstance(normalized, np.ndarray)  # no Dict spaces here
+            return self.to_torch(normalized)
+
+        return DoubleSampleReplayBufferSamples(
+            observations=observations(self.observations[batch_inds, env_indices, :]),
+            actions=self.to_torch(self.actions[batch_inds, env_indices, :]),
+            next_observations=observations(next_obs),
+            dones=self.to_torch(dones(self.dones, self.timeouts)),
+            rewards=self.to_torch(self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)),
+            discounts=None,
+            second_next_observations=observations(self.second_next_observations[batch_inds, env_indices, :]),
+            second_dones=self.to_torch(dones(self.second_dones, self.second_timeouts)),
+            second_rewards=self.to_torch(
+                self._normalize_reward(self.second_rewards[batch_inds, env_indices].reshape(-1, 1), env)
+            ),
         )
-        second = (
-            self._normalize_obs(self.second_next_observations[batch_inds, env_indices, :], env),
-            dones(self.second_dones, self.second_timeouts),
-            self._normalize_reward(self.second_rewards[batch_inds, env_indices].reshape(-1, 1), env),
-        )
-        first_tensors = tuple(map(self.to_torch, first))
-        return DoubleSampleReplayBufferSamples(*first_tensors, None, *map(self.to_torch, second))

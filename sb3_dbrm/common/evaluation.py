@@ -25,7 +25,7 @@ class Predictor(Protocol):
     """Anything with SB3's ``predict`` (an algorithm or a policy)."""
 
     def predict(
-        self, observation: np.ndarray, *args: Any, deterministic: bool = False, **kwargs: Any
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = False
     ) -> tuple[np.ndarray, Any]:
         """Return the actions for a batch of observations (and a recurrent state, unused here)."""
 

@@ -1,7 +1,9 @@
 """The Bellman residual δ of a Q-network on a batch of transitions, shared by every algorithm and callback."""
 
+from typing import Protocol
+
 import torch as th
-from stable_baselines3.common.type_aliases import DictReplayBufferSamples, PyTorchObs, ReplayBufferSamples
+from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
 
@@ -29,10 +31,23 @@ def joint_q_values(q_net: nn.Module, observations: PyTorchObs, next_observations
     return q_all[:batch_size], q_all[batch_size:]
 
 
+class Transitions(Protocol):
+    """What δ reads of a batch: SB3's ``ReplayBufferSamples`` and ``DictReplayBufferSamples``, DSBRM's batches."""
+
+    @property
+    def rewards(self) -> th.Tensor: ...
+
+    @property
+    def dones(self) -> th.Tensor: ...
+
+    @property
+    def discounts(self) -> th.Tensor | None: ...
+
+
 def bellman_residuals(
     current_q: th.Tensor,
     next_q_values: th.Tensor,
-    replay_data: ReplayBufferSamples | DictReplayBufferSamples,
+    replay_data: Transitions,
     gamma: float,
     residual_weight: float | th.Tensor = 1.0,
 ) -> th.Tensor:

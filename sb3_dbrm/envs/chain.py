@@ -14,7 +14,7 @@ GAMMA = 0.9
 LEARNING_RATE = 0.25
 
 
-class ChainMDPEnv(gym.Env[np.ndarray, int]):
+class ChainMDPEnv(gym.Env[np.ndarray, np.int64]):
     """
     A deterministic chain s0 → s1 → s2 → s3 → s4 → terminal where L and R move alike (thesis Fig. 4.4).
 
@@ -59,7 +59,7 @@ class ChainMDPEnv(gym.Env[np.ndarray, int]):
         self.state = 0
         return self._obs(), {"state": self.state}
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: int | np.int64) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         reward = LEFT_REWARD if action == LEFT else (GOAL_REWARD if self.state == N_STATES - 1 else 0.0)
         self.state += 1
         return self._obs(), reward, self.state == N_STATES, False, {"state": self.state}

@@ -83,7 +83,7 @@ def residual_gradient(theta0: np.ndarray, transitions: LinearTransitions, gamma:
     return np.stack(thetas)
 
 
-class TwoStateCounterexampleEnv(gym.Env[np.ndarray, int]):
+class TwoStateCounterexampleEnv(gym.Env[np.ndarray, np.int64]):
     """
     The two-state example of Tsitsiklis and Van Roy (1996) (thesis Example A.1, Fig. A.3).
 
@@ -119,7 +119,7 @@ class TwoStateCounterexampleEnv(gym.Env[np.ndarray, int]):
         self.state = int(self.np_random.integers(1, 3))
         return self._obs(), {"state": self.state}
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: int | np.int64) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         self.state = 2
         return self._obs(), 0.0, False, False, {"state": self.state}
 
@@ -146,7 +146,7 @@ def baird_features() -> np.ndarray:
     return features
 
 
-class BairdStarEnv(gym.Env[np.ndarray, int]):
+class BairdStarEnv(gym.Env[np.ndarray, np.int64]):
     """
     Baird's star counterexample (Sutton and Barto, 2nd edition, Example 11.1 and Fig. 11.2).
 
@@ -178,7 +178,7 @@ class BairdStarEnv(gym.Env[np.ndarray, int]):
         self.state = int(self.np_random.integers(7))
         return self.features[self.state].copy(), {"state": self.state}
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: int | np.int64) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         self.state = int(self.np_random.integers(6)) if action == DASHED else 6
         return self.features[self.state].copy(), 0.0, False, False, {"state": self.state}
 

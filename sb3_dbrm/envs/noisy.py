@@ -30,5 +30,9 @@ def make_noisy_env(base_id: str, noise_level: float = DEFAULT_NOISE_LEVEL, **kwa
     :return: the wrapped env
     """
     spec = gym.spec(base_id)
-    env = load_env_creator(spec.entry_point)(**{**spec.kwargs, **kwargs})
+    entry_point = spec.entry_point
+    assert entry_point is not None, f"{base_id} has no entry point"
+    creator = load_env_creator(entry_point) if isinstance(entry_point, str) else entry_point
+    env = creator(**{**spec.kwargs, **kwargs})
+    assert isinstance(env, gym.Env), f"{base_id} makes a {type(env).__name__}, not a gymnasium.Env"
     return RandomActionWrapper(env, noise_level=noise_level)

@@ -32,7 +32,7 @@ from sb3_dbrm import DSBRM
 from sb3_dbrm.common.diagnostics import value_calibration
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.runs import Outcome, load_dataset, make_env, model_kwargs, run_folder
-from sb3_dbrm.experiments.spec import RunConfig
+from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig
 from sb3_dbrm.experiments.storage import (
     CONFIG_FILE,
     DONE_FILE,
@@ -242,7 +242,7 @@ def _train_fleet(
         replace_time_limit=first.eval_replace_time_limit,
         log_paths=[folder / "evaluations.npz" for folder in folders],
     )
-    common = dict(
+    common: dict[str, Any] = dict(
         evaluation=evaluation,
         tensorboard_log=[folder / "tb" for folder in folders],
         checkpoint_dir=checkpoint_dir,
@@ -254,8 +254,12 @@ def _train_fleet(
         for member, gap in enumerate(fleet.replay_action_gaps()):
             diagnostics[member]["action_gap"] = float(gap)
     else:
-        ids = [run.dataset.dataset_id for run in group.runs]  # type: ignore[union-attr]
-        loaded = {run.dataset.dataset_id: load_dataset(run.dataset, root) for run in group.runs}  # type: ignore[union-attr]
+        configs: list[DatasetConfig] = []
+        for run in group.runs:
+            assert run.dataset is not None  # an offline run names its dataset
+            configs.append(run.dataset)
+        ids = [config.dataset_id for config in configs]
+        loaded = {config.dataset_id: load_dataset(config, root) for config in configs}
         # one shared dataset is stored once, not once per member
         datasets = next(iter(loaded.values())) if len(loaded) == 1 else [loaded[dataset_id] for dataset_id in ids]
         log_interval = max(1, min(1_000, first.n_timesteps // (first.n_evals - 1)))

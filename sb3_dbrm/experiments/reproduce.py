@@ -510,10 +510,10 @@ class Reproduction:
         if experiment == "pnorm":  # what the runs will cover, said before they are done
             from sb3_dbrm.reports.thesis import pnorm_scope
 
-            runs = self.specs["pnorm"].runs
-            top = max(run.extra.get("p", 2.0) for run in runs)
-            n_long = sum(run.extra.get("p", 2.0) == top for run in runs)
-            detail += "\n\n" + pnorm_scope(max(run.n_timesteps for run in runs), len(runs), n_long)
+            pnorm_runs = self.specs["pnorm"].runs
+            top = max(run.extra.get("p", 2.0) for run in pnorm_runs)
+            n_long = sum(run.extra.get("p", 2.0) == top for run in pnorm_runs)
+            detail += "\n\n" + pnorm_scope(max(run.n_timesteps for run in pnorm_runs), len(pnorm_runs), n_long)
         return incomplete_section(TITLES[experiment], n_done, n_runs, detail)
 
     def model_path(self, experiment: str, run_id: str) -> Path:
@@ -610,7 +610,8 @@ class Reproduction:
         rows: list[dict[str, Any]] = []
         workers = max(1, min(self.workers, len(tasks), os.cpu_count() or 1))
         with process_pool(workers) if tasks else nullcontext() as pool:
-            for (sweep, run_id), bias in zip(keys, pool.map(_measure_bias, tasks) if tasks else [], strict=True):
+            measured = pool.map(_measure_bias, tasks) if pool is not None else []
+            for (sweep, run_id), bias in zip(keys, measured, strict=True):
                 rows.append({"sweep": sweep, "run_id": run_id, **bias})
                 if len(rows) % BIAS_SAVE_EVERY == 0:  # what is measured outlasts this invocation
                     self.bias = pd.concat([recorded, pd.DataFrame(rows)], ignore_index=True)

@@ -357,7 +357,8 @@ def _check_values(algo: str, hyperparams: dict[str, Any], key: str) -> None:
     try:
         check_dqn_params(kwargs)
         # without an env nor networks: only the constructor's checks run (DBRM's tau, PNormDBRM's p, ...)
-        ALGORITHMS[algo](kwargs.pop("policy", "MlpPolicy"), env=None, verbose=0, _init_setup_model=False, **kwargs)
+        # (SB3 builds an algorithm without an env, as its own load() does, though its annotation of env says otherwise)
+        ALGORITHMS[algo](kwargs.pop("policy", "MlpPolicy"), env=None, verbose=0, _init_setup_model=False, **kwargs)  # type: ignore[arg-type]
     except (ValueError, TypeError, AssertionError) as error:
         raise SpecError(f"{key}: {error}") from None
 

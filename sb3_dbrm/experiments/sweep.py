@@ -470,7 +470,8 @@ def run_sweeps(
                     make_ready(index, execute_dataset_fleet, group)
             held[:] = still_held
             for index, sweep in enumerate(sweeps):
-                ready_runs, still = [], []
+                ready_runs: list[tuple[tuple[RunConfig, ...], bool]] = []
+                still: list[tuple[tuple[RunConfig, ...], bool]] = []
                 for entry in sweep.waiting:
                     (still if any(needs(run, unsettled) for run in entry[0]) else ready_runs).append(entry)
                 sweep.waiting[:] = still
@@ -479,8 +480,8 @@ def run_sweeps(
                     error = f"its dataset {run.dataset.dataset_id} failed"
                     record(index, [Outcome("run", run.run_id, "failed", error=error)])
                 fleets = [run for runs, fleet in ready_runs if fleet for run in runs if not needs(run, failed)]
-                for group in group_runs(fleets):
-                    make_ready(index, execute_fleet, group)
+                for fleet_group in group_runs(fleets):
+                    make_ready(index, execute_fleet, fleet_group)
                 for runs, fleet in ready_runs:
                     if not fleet and not needs(runs[0], failed):
                         make_ready(index, execute_run, runs[0])
@@ -509,8 +510,8 @@ def run_sweeps(
                 release()
             submit()
         if display is not None:  # the caller's display goes on without these sweeps' bars
-            for task in bars:
-                bar.remove_task(task)
+            for bar_task in bars:
+                bar.remove_task(bar_task)
 
     reports = []
     for sweep in sweeps:

@@ -166,6 +166,7 @@ def _act(
         env.seed(seed)
     obs = env.reset()
     while not transitions.full:
+        assert not isinstance(obs, tuple)  # SB3's VecEnvs return arrays or dicts of arrays
         action, _ = model.predict(obs, deterministic=True)
         if rng.random() < random_action_prob:
             action = np.array([rng.integers(action_space.start, action_space.start + action_space.n)])

@@ -7,7 +7,7 @@ from typing import TypeVar
 
 import numpy as np
 from stable_baselines3 import DQN
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import configure_logger, polyak_update
 
@@ -87,7 +87,9 @@ def train_offline(
         model._logger = configure_logger(
             model.verbose, model.tensorboard_log, tb_log_name or f"{type(model).__name__}_offline"
         )
-    callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+    given = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+    # a plain function is one callback, as SB3's learn() takes it
+    callbacks = [child if isinstance(child, BaseCallback) else ConvertCallback(child) for child in given]
     if has_target and not any(_has_residual_callback(child) for child in callbacks):
         callbacks.append(BellmanResidualCallback())
     total_timesteps = gradient_steps  # read by SB3's progress bar

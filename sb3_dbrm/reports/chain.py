@@ -2,6 +2,7 @@
 
 import os
 from dataclasses import dataclass
+from typing import Literal
 
 import matplotlib
 
@@ -20,7 +21,7 @@ from sb3_dbrm.envs.chain import (
 )
 from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, Verdict
 
-METHODS = {"dbrm": "DBRM", "q_learning": "Q-learning"}
+METHODS: dict[Literal["dbrm", "q_learning"], str] = {"dbrm": "DBRM", "q_learning": "Q-learning"}
 ACTION_NAMES = ("L", "R")
 
 
@@ -68,7 +69,9 @@ def run_chain(n_iters: int = 60, lr: float = LEARNING_RATE, gamma: float = GAMMA
     :return: the tables
     """
     dataset, q0 = non_exploratory_dataset(), initial_q_table()
-    tables = {method: tabular_updates(q0, dataset, lr, gamma, n_iters, method=method) for method in METHODS}
+    tables: dict[str, np.ndarray] = {
+        method: tabular_updates(q0, dataset, lr, gamma, n_iters, method=method) for method in METHODS
+    }
     return ChainResult(tables, true_q_table(gamma), lr, gamma)
 
 

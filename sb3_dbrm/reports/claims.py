@@ -53,6 +53,9 @@ from sb3_dbrm.reports.stats import (
     sign_flip_test,
 )
 
+# A group's final returns: a list, or a column of a DataFrame as an array
+Values = Sequence[float] | np.ndarray
+
 REPRODUCED = "reproduced"
 NOT_REPRODUCED = "not reproduced"
 INCONCLUSIVE = "inconclusive"
@@ -85,7 +88,7 @@ class Verdict:
     p_value: float = float("nan")
 
 
-def _values(values: Sequence[float]) -> np.ndarray:
+def _values(values: Values) -> np.ndarray:
     array = np.asarray(values, dtype=float)
     return array[~np.isnan(array)]
 
@@ -122,8 +125,8 @@ def _decide(test: PermutationResult, effect: float, ci: Estimate, bound: float, 
 
 def _two_groups(
     claim: str,
-    a: Sequence[float],
-    b: Sequence[float],
+    a: Values,
+    b: Values,
     names: tuple[str, str],
     bound: float,
     rule: str,
@@ -147,8 +150,8 @@ def _two_groups(
 
 def greater(
     claim: str,
-    a: Sequence[float],
-    b: Sequence[float],
+    a: Values,
+    b: Values,
     names: tuple[str, str],
     seed: int = 0,
     min_n: int = MIN_SEEDS,
@@ -175,8 +178,8 @@ def greater(
 
 def not_worse(
     claim: str,
-    a: Sequence[float],
-    b: Sequence[float],
+    a: Values,
+    b: Values,
     margin: float,
     names: tuple[str, str],
     seed: int = 0,
@@ -217,7 +220,7 @@ def not_worse(
     return verdict
 
 
-def below(claim: str, values: Sequence[float], threshold: float, name: str, seed: int = 0, min_n: int = MIN_SEEDS) -> Verdict:
+def below(claim: str, values: Values, threshold: float, name: str, seed: int = 0, min_n: int = MIN_SEEDS) -> Verdict:
     """
     "values are below threshold": reproduced when the two-sided sign-flip permutation test of the mean against
     ``threshold`` gives ``p < 0.05`` with the mean below it and the 95% stratified-bootstrap CI of the IQM lies below

@@ -48,6 +48,7 @@ def measure_bias(model: Any, env_id: str, noise_level: float, seed: int, n_state
         )
     finally:
         env.close()
+    assert report.bias_term is not None and report.epsilon_dtmn is not None  # measured: a model was given
     return {"bias_term": float(report.bias_term), "epsilon_dtmn": float(report.epsilon_dtmn)}
 
 

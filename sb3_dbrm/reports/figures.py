@@ -29,7 +29,7 @@ def curve_with_ci(frame: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[x, "mean", "low", "high", "n"])
 
 
-def _draw(ax: plt.Axes, frame: pd.DataFrame, x: str, y: str, label: str, color: str) -> None:
+def _draw(ax: plt.Axes, frame: pd.DataFrame, x: str, y: str, label: str, color: str | tuple[float, ...]) -> None:
     curve = curve_with_ci(frame.dropna(subset=[y]), x, y)
     if curve.empty:
         return
