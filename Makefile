@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: install quickstart test test-install lint format type benchmark clean
+.PHONY: install quickstart test test-install lint format type docs benchmark clean
 
 $(VENV)/.installed: pyproject.toml requirements-dev.txt
 	python3 -m venv $(VENV)
@@ -31,13 +31,16 @@ format: install
 	$(PY) -m ruff check --fix .
 	$(PY) -m ruff format .
 
-# mypy, as SB3 and sb3-contrib type-check; not in .ci/run until it passes (94 errors in 28 files when added,
-# most from SB3's and pandas' loose annotations: Optional attributes, Schedule | float, DataFrame indexing)
+# mypy, as SB3 and sb3-contrib type-check
 type: install
 	$(PY) -m mypy sb3_dbrm
+
+# The Sphinx site in docs/_build/html; a warning is an error
+docs: install
+	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
 
 benchmark: install
 	$(PY) benchmarks/throughput.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache docs/_build

@@ -19,7 +19,7 @@ def q_values(model: DQN, observations: np.ndarray) -> np.ndarray:
     Q(s, ·) of the model's online network for a batch of (flat) observations.
 
     :param model: a DQN-family model
-    :param observations: shape (n, *observation_shape)
+    :param observations: shape ``(n, *observation_shape)``
     :return: shape (n, n_actions)
     """
     with th.no_grad():
@@ -32,7 +32,7 @@ def action_gap(model: DQN, observations: np.ndarray) -> float:
     Mean over the observations of max_a Q(s, a) minus the second largest Q(s, a).
 
     :param model: a DQN-family model
-    :param observations: shape (n, *observation_shape)
+    :param observations: shape ``(n, *observation_shape)``
     :return: the mean gap
     """
     top2 = np.sort(q_values(model, observations), axis=1)[:, -2:]

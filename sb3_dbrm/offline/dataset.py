@@ -75,7 +75,7 @@ class TransitionDataset:
     plus ``observation_space`` and ``action_space`` (JSON, see :func:`space_to_json`), ``metadata`` (JSON:
     the settings that made the dataset) and ``format_version``. It is read without pickle.
 
-    :param observations: s, shape (n, *observation_shape)
+    :param observations: s, shape ``(n, *observation_shape)``
     :param actions: a, shape (n,) for a Discrete action space
     :param rewards: r, shape (n,)
     :param next_observations: s' (the true last observation at the end of an episode), same shape as ``observations``
