@@ -1,4 +1,4 @@
-"""SB3's own test cases with DBRM in DQN's place (the differences are listed in the README)."""
+"""SB3's own test cases with DBRM in DQN's place (the differences are listed on the DBRM page of the docs)."""
 
 import re
 
