@@ -3,6 +3,7 @@
 import os
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import TypeVar
 
 import numpy as np
@@ -28,7 +29,7 @@ def train_offline(
     model: SelfDQN,
     dataset: TransitionDataset | str | os.PathLike,
     gradient_steps: int,
-    callback: MaybeCallback = None,
+    callback: MaybeCallback | Sequence[BaseCallback] = None,
     log_interval: int = 1_000,
     tb_log_name: str | None = None,
     progress_bar: bool = False,
@@ -87,7 +88,7 @@ def train_offline(
         model._logger = configure_logger(
             model.verbose, model.tensorboard_log, tb_log_name or f"{type(model).__name__}_offline"
         )
-    given = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+    given = [] if callback is None else list(callback) if isinstance(callback, Sequence) else [callback]
     # a plain function is one callback, as SB3's learn() takes it
     callbacks = [child if isinstance(child, BaseCallback) else ConvertCallback(child) for child in given]
     if has_target and not any(_has_residual_callback(child) for child in callbacks):
