@@ -30,7 +30,6 @@ myst_heading_anchors = 3
 # The parameters come from the reST docstrings, in the order the constructor takes them (SB3's and sb3-contrib's sites)
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
-autodoc_class_signature = "separated"
 autodoc_mock_imports = ["ray"]
 # A class documents what it adds: the docstrings of the methods it inherits (gymnasium's step, SB3's) stay theirs
 autodoc_inherit_docstrings = False
