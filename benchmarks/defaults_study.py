@@ -4,10 +4,11 @@
     python benchmarks/defaults_study.py collect            # runs' final and intermediate returns -> study.csv
     python benchmarks/defaults_study.py confirm --workers 2   # held-out seeds, the SB3 class -> confirm.csv
     python benchmarks/defaults_study.py report             # the rule applied -> REPORT.md, defaults_curves.png
-    python benchmarks/defaults_study.py readme             # the README's quick-start table, from confirm.csv
+    python benchmarks/defaults_study.py readme [--write]   # the README's quick-start table, from confirm.csv
 
-``confirm`` trains ``DBRM("MlpPolicy", env, seed=s)`` (the class defaults) and, on CartPole, the thesis's settings
-(``**THESIS_HYPERPARAMS``), on seeds 100 to 109, which no study run used, then plays 20 greedy episodes from
+``confirm`` trains ``DBRM("MlpPolicy", env, seed=s, **DUELING_EXPLORE_HYPERPARAMS)`` (the winner, the class defaults
+while it ran) on Acrobot-v1 and CartPole-v1, on seeds
+100 to 109, which no study run used, then plays 20 greedy episodes from
 seeded initial states (``evaluate_protocol``, ε = 0, seed 10 000 + s). Each finished run is written to
 ``confirm.csv`` at once, and a rerun skips it.
 """
@@ -28,7 +29,7 @@ import torch as th
 
 from sb3_dbrm import DBRM, DSBRM, PNormDBRM
 from sb3_dbrm.common.evaluation import evaluate_protocol
-from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
+from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.experiments.storage import atomic_write_bytes
 from sb3_dbrm.reports import defaults as rule
 
@@ -92,7 +93,9 @@ def collect(args: argparse.Namespace) -> None:
 def confirm_run(settings: str, env_id: str, seed: int) -> dict[str, object]:
     """Train the SB3 class at its defaults (or the thesis's settings) on a held-out seed, then its greedy score."""
     th.set_num_threads(1)
-    kwargs = {} if settings == "defaults" else dict(THESIS_HYPERPARAMS)
+    # "defaults": the study's winner, which were the class defaults while the confirmation ran (it failed rule 4,
+    # and the class defaults went back to the thesis's): given explicitly, so that a resumed run trains the same
+    kwargs = dict(DUELING_EXPLORE_HYPERPARAMS) if settings == "defaults" else dict(THESIS_HYPERPARAMS)
     timesteps = rule.BUDGETS[env_id]
     start = time.perf_counter()
     model = DBRM("MlpPolicy", env_id, seed=seed, device="cpu", **kwargs).learn(timesteps)
@@ -182,6 +185,21 @@ def curves(study: pd.DataFrame, path: Path) -> None:
     plt.close(figure)
 
 
+def confirmation_verdict(confirm_frame: pd.DataFrame) -> str:
+    """Rule 4 on the Acrobot runs so far: met, failed, or still open."""
+    acrobot = confirm_frame[(confirm_frame["settings"] == "defaults") & (confirm_frame["env"] == "Acrobot-v1")]
+    n, learned = len(acrobot), int((acrobot["score"] >= rule.LEARNED["Acrobot-v1"]).sum())
+    total = len(CONFIRM_SEEDS)
+    needed = int(rule.MIN_ACROBOT_LEARNED * total)
+    if learned >= needed:
+        state = "**met**"
+    elif learned + (total - n) < needed:
+        state = "**not met**: the defaults fail the bar on held-out seeds"
+    else:
+        state = f"open: {total - n} runs to go"
+    return f"Rule 4 (Acrobot-v1, {learned} of {n} run at -150 or more; the bar is {needed} of {total}): {state}."
+
+
 def report(args: argparse.Namespace) -> None:
     study = pd.read_csv(OUT / "study.csv")
     finals = final_scores(study)
@@ -216,13 +234,22 @@ def report(args: argparse.Namespace) -> None:
         )
     verdict = "meets the bar" if choice.met_bar else "does NOT meet the bar (rule 3): the defaults stay the thesis's"
     lines += ["", f"**Winner: `{choice.winner}`**, which {verdict}.", ""]
-    for algo in ("pnorm_dbrm", "dsbrm"):
-        present = set(summary.loc[summary["algo"] == algo, "candidate"])
-        if {rule.BASELINE, choice.winner} <= present and choice.winner != rule.BASELINE:
-            takes, why = rule.takes_winner(summary, algo, choice.winner)
-            lines.append(f"- {ALGO_NAMES[algo]} {'takes' if takes else 'does not take'} `{choice.winner}` (rule 5): {why}")
-        else:
-            lines.append(f"- {ALGO_NAMES[algo]}: rule 5's rows are not all in yet")
+    pnorm = summary[summary["algo"] == "pnorm_dbrm"]
+    complete = {c for c in set(pnorm["candidate"]) if (pnorm["candidate"] == c).sum() == len(rule.ENVS)}
+    if {rule.BASELINE, choice.winner} <= complete and choice.winner != rule.BASELINE:
+        takes, why = rule.takes_winner(summary, "pnorm_dbrm", choice.winner)
+        verdict = f"{'takes' if takes else 'does not take'} `{choice.winner}`: {why}"
+    else:
+        missing = sorted({rule.BASELINE, choice.winner} - complete)
+        verdict = (
+            f"keeps the thesis's settings: its rows of {', '.join(f'`{c}`' for c in missing)} are not complete (not run "
+            "in the study's sitting), and rule 5 changes nothing without them"
+        )
+    lines.append(f"- PNormDBRM (rule 5) {verdict}.")
+    lines.append(
+        "- DSBRM (rule 5, amended) takes DBRM's decision: on these deterministic envs its second sample is the first, "
+        "so its loss and its rows are DBRM's."
+    )
     confirm_path = OUT / "confirm.csv"
     if confirm_path.exists():
         confirm_frame = pd.read_csv(confirm_path)
@@ -232,16 +259,30 @@ def report(args: argparse.Namespace) -> None:
             "## Confirmation on held-out seeds, with the SB3 class (rule 4)",
             "",
             '`python benchmarks/defaults_study.py confirm --workers 2`: `DBRM("MlpPolicy", env, seed=s).learn(steps)` '
-            f"at the class defaults (and the thesis's settings on CartPole), seeds 100 to 109; {cpus}.",
+            "with the winner's settings (the class defaults while it ran), seeds 100 to 109, which no study run "
+            f"used; 20 greedy episodes each (seed 10 000 + s); {cpus}. "
+            "Rule 4's bar: at least 9 of the 10 Acrobot-v1 runs at -150 or more.",
             "",
             *rule.confirm_lines(confirm_frame),
+            "",
+            confirmation_verdict(confirm_frame),
         ]
     atomic_write_bytes(OUT / "REPORT.md", ("\n".join(lines) + "\n").encode())
     print("\n".join(lines))
 
 
+README = Path("README.md")
+TABLE_START, TABLE_END = "<!-- defaults-table:start -->\n", "<!-- defaults-table:end -->"
+
+
 def readme(args: argparse.Namespace) -> None:
-    print("\n".join(rule.confirm_lines(pd.read_csv(OUT / "confirm.csv"))))
+    table = "\n".join(rule.confirm_lines(pd.read_csv(OUT / "confirm.csv")))
+    print(table)
+    if args.write:  # between the README's markers, where tests/test_defaults.py reads it back
+        text = README.read_text()
+        start, end = text.index(TABLE_START) + len(TABLE_START), text.index(TABLE_END)
+        atomic_write_bytes(README, (text[:start] + table + "\n" + text[end:]).encode())
+        print(f"wrote the table into {README}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -251,7 +292,8 @@ def main(argv: list[str] | None = None) -> None:
     confirm_parser = commands.add_parser("confirm")
     confirm_parser.add_argument("--workers", type=int, default=2)
     commands.add_parser("report")
-    commands.add_parser("readme")
+    readme_parser = commands.add_parser("readme")
+    readme_parser.add_argument("--write", action="store_true", help="put the table into README.md, between its markers")
     args = parser.parse_args(argv)
     {"collect": collect, "confirm": confirm, "report": report, "readme": readme}[args.command](args)
 

@@ -1,7 +1,11 @@
-"""Quick start: DBRM at its defaults on Acrobot-v1, with TensorBoard logs, then its greedy return.
+"""Quick start: DBRM on Acrobot-v1 with the defaults study's settings, TensorBoard logs, then its greedy return.
 
-python examples/quickstart.py [--env Acrobot-v1] [--timesteps 100000] [--tensorboard-log runs/] [--seed 0]
+python examples/quickstart.py [--env Acrobot-v1] [--timesteps 100000] [--tensorboard-log runs/] [--seed 0] [--thesis]
 tensorboard --logdir runs/
+
+The settings are the defaults study's winner (``DUELING_EXPLORE_HYPERPARAMS``: the thesis's, with a dueling head and
+deepq's ε schedule; still DBRM), not the class defaults, at which DBRM seldom learns Acrobot-v1: ``--thesis`` runs the
+class defaults, the thesis's settings (docs/defaults.md).
 
 The evaluation is the README's table's: 20 greedy episodes from seeded initial states (``evaluate_protocol``,
 ε = 0, seed 10 000 + the training seed), on an env apart from the training one.
@@ -11,6 +15,7 @@ import argparse
 
 from sb3_dbrm import DBRM
 from sb3_dbrm.common.evaluation import evaluate_protocol
+from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS
 
 # what each env's returns mean: random play, and the bar of a learned policy (docs/defaults.md)
 SCALE = {
@@ -27,11 +32,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tensorboard-log", default="runs/")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--thesis", action="store_true", help="the class defaults (the thesis's settings) instead")
     args = parser.parse_args(argv)
 
-    # DBRM's defaults (docs/defaults.md): the thesis's training settings, a dueling head on its 64-64 tanh network,
-    # ε 1.0 → 0.02 over the first 10% of the run. The thesis's own: DBRM(..., **THESIS_HYPERPARAMS)
-    model = DBRM("MlpPolicy", args.env, tensorboard_log=args.tensorboard_log, seed=args.seed, verbose=0)
+    # the thesis's training settings, a dueling head on its 64-64 tanh network, ε 1.0 → 0.02 over the first 10%
+    settings = {} if args.thesis else DUELING_EXPLORE_HYPERPARAMS
+    model = DBRM("MlpPolicy", args.env, tensorboard_log=args.tensorboard_log, seed=args.seed, verbose=0, **settings)
     model.learn(args.timesteps, progress_bar=False)
     result = evaluate_protocol(model, args.env, n_episodes=args.eval_episodes, epsilon=0.0, seed=10_000 + args.seed)
     scale = SCALE.get(args.env, "")
@@ -40,6 +46,8 @@ def main(argv: list[str] | None = None) -> None:
         f"over {args.eval_episodes} episodes (95% CI of the mean [{result.ci_low:.1f}, {result.ci_high:.1f}]"
         + (f"; {scale})" if scale else ")")
     )
+    name = "the class defaults (the thesis's)" if args.thesis else "the defaults study's winner, dueling_explore"
+    print(f"settings: {name}")
     print(f"TensorBoard logs in {model.logger.dir} (tensorboard --logdir {args.tensorboard_log})")
 
 

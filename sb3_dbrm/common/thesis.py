@@ -22,6 +22,20 @@ THESIS_HYPERPARAMS: dict[str, Any] = dict(
 # Q-learning's target network is updated every 500 training steps (4.1.4); SB3's DQN keeps its Huber loss.
 THESIS_DQN_HYPERPARAMS: dict[str, Any] = dict(THESIS_HYPERPARAMS, target_update_interval=500)
 
+# The defaults study's winner (docs/defaults.md, results/defaults/REPORT.md), candidate `dueling_explore`: the
+# thesis's settings with a dueling Q-head (V and A one linear layer each on the 64-64 tanh trunk, glorot-initialized)
+# and deepq's ε schedule (1.0 -> 0.02 over the first 10% of the run). It learned Acrobot-v1 on 9 of the study's 10
+# seeds at 100k steps, against 2 of 10 for the thesis's settings, but failed the study's pre-registered confirmation
+# on held-out seeds, so it is not the default: DBRM("MlpPolicy", env, **DUELING_EXPLORE_HYPERPARAMS) for DBRM and
+# DSBRM (residual_weight stays 1: this is DBRM). Not for SB3's DQN policy, which has no Q-head options.
+DUELING_EXPLORE_HYPERPARAMS: dict[str, Any] = dict(
+    THESIS_HYPERPARAMS,
+    exploration_fraction=0.1,
+    exploration_initial_eps=1.0,
+    exploration_final_eps=0.02,
+    policy_kwargs=dict(net_arch=[64, 64], activation_fn=nn.Tanh, dueling=True, head_net_arch=[], head_init="glorot"),
+)
+
 
 def thesis_settings(algo_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:
     """

@@ -6,8 +6,8 @@
 # state s'' drawn from the same (s, a); on a deterministic env s'' = s' and DSBRM trains as DBRM does.
 #
 # From the thesis (see dbrm.yml for where each number comes from):
-#   policy_kwargs 64-64 tanh, epsilon-greedy 0.1 -> 0.02 over the whole run, buffer 50 000, batch 32,
-#   Adam 5e-4, gamma 0.99, learning starts at 1 000 samples
+#   policy_kwargs 64-64 tanh (4.1.2), epsilon-greedy 0.1 -> 0.02 over the whole run (4.1.3), buffer 50 000,
+#   batch 32, Adam 5e-4, gamma 0.99, learning starts at 1 000 samples (4.1.4)
 # Our choices, as in dbrm.yml: one update per environment step, max_grad_norm 10, n_timesteps 100 000.
 # The noisy ids are where double sampling matters: --env-kwargs noise_level:0.2
 

@@ -166,7 +166,8 @@ def confirm_lines(confirm_frame: pd.DataFrame) -> list[str]:
         group = group.sort_values("seed")
         estimate = iqm_ci(group["score"].to_numpy(dtype=float))
         learned = int((group["score"] >= LEARNED[env]).sum())
-        name = "defaults" if settings == "defaults" else "thesis (`**THESIS_HYPERPARAMS`)"
+        # "defaults" rows were run at the class defaults of their day: the study's winner, `dueling_explore`
+        name = "`dueling_explore` (`**DUELING_EXPLORE_HYPERPARAMS`)" if settings == "defaults" else "thesis"
         seeds = ", ".join(f"{value:.0f}" for value in group["score"])
         lines.append(
             f"| {name} | {env} ({BUDGETS[env] // 1000}k) | {len(group)} | {estimate.value:.1f} "
