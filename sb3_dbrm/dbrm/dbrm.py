@@ -86,6 +86,10 @@ class DBRM(DQN):
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: DBRMPolicy
+    # the training statistics accumulated on the device between log dumps (_reset_train_stats)
+    _train_stats: th.Tensor
+    _train_stats_count: int
+    _first_nonfinite_update: th.Tensor
 
     def __init__(
         self,

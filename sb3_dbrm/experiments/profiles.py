@@ -7,7 +7,7 @@ import json
 from collections.abc import Collection, Iterable
 from dataclasses import replace
 from importlib import resources
-from typing import Any
+from typing import Any, cast
 
 import yaml
 
@@ -78,7 +78,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     },
     # for tests: the whole pipeline in a few minutes
     "smoke": {
-        name: {"n_timesteps": 300, "n_evals": 3, "eval_episodes": 3, "grid.seed": [0, 1], **extra}
+        name: {"n_timesteps": 300, "n_evals": 3, "eval_episodes": 3, "grid.seed": [0, 1], **cast(dict[str, Any], extra)}
         for name, extra in {
             "onpolicy": {"hyperparams.dqn.learning_starts": 100, "hyperparams.dbrm.learning_starts": 100},
             "factors": {"grid.env": ["MountainCar-v0"], "hyperparams.dbrm.learning_starts": 100},
@@ -117,7 +117,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 
 def shipped_spec(experiment: str) -> dict[str, Any]:
     """The shipped spec of an experiment, as a mapping."""
-    text = resources.files("sb3_dbrm.experiments").joinpath("specs", SPEC_FILES[experiment]).read_text()
+    text = (resources.files("sb3_dbrm.experiments") / "specs" / SPEC_FILES[experiment]).read_text()
     return yaml.safe_load(text)
 
 

@@ -21,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dbrm import DSBRM
@@ -145,8 +146,9 @@ def build_model(
     :param max_episode_steps: the training episodes' time limit, replacing the env's (``None``: keep it)
     :return: the model
     """
-    policy, kwargs = model_kwargs(hyperparams)
-    kwargs = thesis_settings(ALGORITHMS[algo], kwargs)
+    policy_name, spec_kwargs = model_kwargs(hyperparams)
+    kwargs = thesis_settings(ALGORITHMS[algo], spec_kwargs)
+    policy: str | type = policy_name
     if algo == "dqn" and policy == "MlpPolicy" and set(kwargs.get("policy_kwargs") or {}) & set(HEAD_KWARGS):
         policy = QHeadPolicy  # SB3's DQN MlpPolicy has no Q-head options; QHeadPolicy is that policy with them
     double_sample = issubclass(ALGORITHMS[algo], DSBRM)  # inside Monitor, which make_vec_env adds
@@ -233,7 +235,7 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
         seed=run.seed,
         log_path=folder / "evaluations.npz",
     )
-    callbacks = [evaluation]
+    callbacks: list[BaseCallback] = [evaluation]
     if run.algo == "dqn":
         callbacks.append(BellmanResidualCallback())  # train/bellman_residual, as DBRM logs it
     diagnostics: dict[str, float] = {}
