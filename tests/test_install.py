@@ -1,11 +1,13 @@
 """
 The package as a user gets it: a wheel built from the repository, installed without extras into an empty virtual
-environment, run from a folder outside the repository (the YAML and the specs come from the installed package).
+environment, run from a folder outside the repository (the YAML and the specs come from the installed package), and
+the quick start run from a copy of its script.
 
 Minutes (the dependencies are downloaded and installed anew): not in the default run (``addopts``), but
 ``make test-install``, a step of its own in ``.ci/run``.
 """
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -73,3 +75,14 @@ def test_wheel_without_extras_runs_the_zoo_and_names_the_missing_extras(tmp_path
         (line,) = result.stderr.strip().splitlines()
         assert f"from the {extra!r} extra: pip install 'sb3-dbrm[{extra}]'" in line
     assert sorted(path.name for path in outside.iterdir()) == ["logs"]
+
+    # the quick start, as a user runs it from a copy of the script: the package from the wheel, no source tree
+    quick = tmp_path / "quick"
+    quick.mkdir()
+    shutil.copy(REPO / "examples" / "quickstart.py", quick)
+    started = _run([python, "quickstart.py", "--timesteps", "1500", "--eval-episodes", "2"], quick)
+    assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
+    assert "DBRM on CartPole-v1 after 1500 steps: evaluation return" in started.stdout
+    assert any((quick / "runs").glob("DBRM_*/events.out.tfevents.*"))
+    where = _run([python, "-c", "import sb3_dbrm; print(sb3_dbrm.__file__)"], quick).stdout
+    assert str(env) in where and str(REPO) not in where
