@@ -169,7 +169,9 @@ def test_settings_are_refused_or_give_the_members_they_describe(seeds: list, var
     assert fleet.learning_rates == [rates[i] for i in range(n_variants) for _ in seeds]
     betas = vary.get("residual_weight", [1.0] * n_variants)
     expected_betas = [betas[i] for i in range(n_variants) for _ in seeds]
-    assert th.as_tensor(fleet.residual_weight).expand(fleet.n_members).tolist() == expected_betas
+    # one shared β is kept as a float, several as a float32 tensor
+    betas_kept = th.as_tensor(fleet.residual_weight, dtype=th.float32).expand(fleet.n_members)
+    assert th.equal(betas_kept, th.tensor(expected_betas, dtype=th.float32))
     fleet.close()
 
 
