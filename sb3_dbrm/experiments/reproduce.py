@@ -748,7 +748,7 @@ def reproduce(
 def main(argv: list[str] | None = None) -> int:
     """Command line; see the module docstring."""
     parser = argparse.ArgumentParser(prog="python -m sb3_dbrm reproduce", description=__doc__)
-    parser.add_argument("experiments", nargs="*", default=["all"], choices=[*EXPERIMENTS, "all"], metavar="EXPERIMENT")
+    parser.add_argument("experiments", nargs="*", default="all", choices=[*EXPERIMENTS, "all"], metavar="EXPERIMENT")
     parser.add_argument("--profile", choices=list(PROFILES), default="quick")
     parser.add_argument("--out", type=output_folder, default=None, help="output folder (default: results/PROFILE)")
     parser.add_argument("--workers", type=int_at_least(1), default=os.cpu_count() or 1)
