@@ -7,14 +7,17 @@ The settings are the defaults study's winner (``DUELING_EXPLORE_HYPERPARAMS``: t
 deepq's ε schedule; still DBRM), not the class defaults, at which DBRM seldom learns Acrobot-v1: ``--thesis`` runs the
 class defaults, the thesis's settings (docs/defaults.md).
 
-The evaluation is the README's table's: 20 greedy episodes from seeded initial states (``evaluate_protocol``,
-ε = 0, seed 10 000 + the training seed), on an env apart from the training one.
+The evaluation: 20 greedy episodes (SB3's ``evaluate_policy``) on an env apart from the training one, seeded with
+10 000 + the training seed.
 """
 
 import argparse
 
+import gymnasium as gym
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+
 from sb3_dbrm import DBRM
-from sb3_dbrm.common.evaluation import evaluate_protocol
 from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS
 
 # what each env's returns mean: random play, and the bar of a learned policy (docs/defaults.md)
@@ -39,12 +42,14 @@ def main(argv: list[str] | None = None) -> None:
     settings = {} if args.thesis else DUELING_EXPLORE_HYPERPARAMS
     model = DBRM("MlpPolicy", args.env, tensorboard_log=args.tensorboard_log, seed=args.seed, verbose=0, **settings)
     model.learn(args.timesteps, progress_bar=False)
-    result = evaluate_protocol(model, args.env, n_episodes=args.eval_episodes, epsilon=0.0, seed=10_000 + args.seed)
+    # a separate env, seeded apart from the training one; greedy actions (SB3's evaluate_policy: no extras needed)
+    eval_env = Monitor(gym.make(args.env))
+    eval_env.reset(seed=10_000 + args.seed)
+    mean_return, std_return = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
     scale = SCALE.get(args.env, "")
     print(
-        f"DBRM on {args.env} after {args.timesteps} steps: greedy return {result.mean:.1f} ± {result.returns.std():.1f} "
-        f"over {args.eval_episodes} episodes (95% CI of the mean [{result.ci_low:.1f}, {result.ci_high:.1f}]"
-        + (f"; {scale})" if scale else ")")
+        f"DBRM on {args.env} after {args.timesteps} steps: greedy return {mean_return:.1f} ± {std_return:.1f} "
+        f"over {args.eval_episodes} episodes" + (f" ({scale})" if scale else "")
     )
     name = "the class defaults (the thesis's)" if args.thesis else "the defaults study's winner, dueling_explore"
     print(f"settings: {name}")
