@@ -80,9 +80,9 @@ def test_wheel_without_extras_runs_the_zoo_and_names_the_missing_extras(tmp_path
     quick = tmp_path / "quick"
     quick.mkdir()
     shutil.copy(REPO / "examples" / "quickstart.py", quick)
-    started = _run([python, "quickstart.py", "--timesteps", "1500", "--eval-episodes", "2"], quick)
+    started = _run([python, "quickstart.py", "--env", "CartPole-v1", "--timesteps", "1500", "--eval-episodes", "2"], quick)
     assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
-    assert "DBRM on CartPole-v1 after 1500 steps: evaluation return" in started.stdout
+    assert "DBRM on CartPole-v1 after 1500 steps: greedy return" in started.stdout
     assert any((quick / "runs").glob("DBRM_*/events.out.tfevents.*"))
     where = _run([python, "-c", "import sb3_dbrm; print(sb3_dbrm.__file__)"], quick).stdout
     assert str(env) in where and str(REPO) not in where
