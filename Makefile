@@ -17,7 +17,7 @@ quickstart: install
 	$(PY) examples/quickstart.py
 
 test: install
-	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+	$(PY) -m pytest -n 2 --dist loadgroup $(PYTEST_ARGS)
 
 # A wheel built from the repository, installed without extras into an empty venv, run from outside the repository
 test-install: install

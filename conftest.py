@@ -57,3 +57,13 @@ pytest_collect_file = Sybil(
     teardown=_teardown,
     path=str(Path(__file__).parent),
 ).pytest()
+
+
+def pytest_collection_modifyitems(items: list[Any]) -> None:
+    """Keep each page's blocks on one pytest-xdist worker (``--dist loadgroup``): they share one namespace."""
+    import pytest
+
+    for item in items:
+        path = Path(str(item.path))
+        if path.suffix == ".md":
+            item.add_marker(pytest.mark.xdist_group(f"docs:{path}"))
