@@ -17,9 +17,11 @@ class StackedAdam:
     """
     K independent Adams (PyTorch's update rule, no weight decay, no AMSGrad) over stacked (K, ...) parameters.
 
-    With one learning rate for all members the step is PyTorch's fused Adam kernel (the implementation DBRM's
-    policy uses). With a learning rate per member, the same update is written out with the rates broadcast
-    over the members. All members step together, so the step count (and the bias corrections) is shared.
+    Over the flat buffers (``storage``), the step is the implementation the SB3 class's optimizer runs, so that a
+    member's numbers are its SB3 class's bit for bit: PyTorch's fused Adam kernel (``fused=True``, what DBRM's policy
+    asks for), or the sequence of elementwise operations of ``torch.optim.Adam``'s default CPU implementation
+    (``_single_tensor_adam``, what SB3's DQN gets), once per distinct learning rate (see :meth:`_fused_groups`).
+    All members step together, so the step count (and the bias corrections) is shared.
 
     :param params: the stacked parameters
     :param learning_rates: one learning rate per member
@@ -28,6 +30,8 @@ class StackedAdam:
     :param storage: the flat buffer of which every parameter is a view (``None``: the parameters are separate
         tensors, stepped one by one as ``torch.optim.Adam`` steps them)
     :param grad_storage: with ``storage``, the flat buffer of which every parameter's ``.grad`` is a view
+    :param fused: with ``storage``, step with the fused kernel (else with ``torch.optim.Adam``'s default CPU
+        implementation)
     """
 
     def __init__(
@@ -38,6 +42,7 @@ class StackedAdam:
         eps: float = 1e-8,
         storage: th.Tensor | None = None,
         grad_storage: th.Tensor | None = None,
+        fused: bool = True,
     ) -> None:
         if (storage is None) != (grad_storage is None):
             raise ValueError("give both the parameters' flat buffer and their gradients' flat buffer, or neither")
@@ -49,6 +54,7 @@ class StackedAdam:
         self.lr = th.tensor(list(learning_rates), device=device)
         self.shared_lr = float(learning_rates[0]) if len(set(learning_rates)) == 1 else None
         self.storage, self.grad_storage = storage, grad_storage
+        self.fused = fused
         self.torch_adam: th.optim.Adam | None = None
         self._fused_state: tuple[list[th.Tensor], list[th.Tensor], list[th.Tensor]] | None = None
         if storage is not None:
@@ -59,11 +65,7 @@ class StackedAdam:
             self._flat = (th.zeros_like(storage), th.zeros_like(storage), th.zeros((), device=device))
             self.exp_avgs = [self._view(self._flat[0], param) for param in self.params]
             self.exp_avg_sqs = [self._view(self._flat[1], param) for param in self.params]
-            if self.shared_lr is None:
-                # each element's own member's rate (0 in the padding, where gradients and moments stay 0)
-                self._lr_flat = th.zeros_like(storage)
-                for param in self.params:
-                    self._view(self._lr_flat, param).copy_(self.lr.view(-1, *([1] * (param.dim() - 1))).expand_as(param))
+            self._groups = self._fused_groups(learning_rates)
             return
         if self.shared_lr is not None:
             self.torch_adam = th.optim.Adam(self.params, lr=self.shared_lr, betas=betas, eps=eps, fused=True)
@@ -75,18 +77,65 @@ class StackedAdam:
         """The part of a buffer laid out as the parameters' storage that belongs to ``param``."""
         return flat.as_strided(param.shape, param.stride(), param.storage_offset())
 
+    def _fused_groups(self, learning_rates: Sequence[float]) -> list[tuple[float, tuple[list[th.Tensor], ...]]]:
+        """
+        The tensors of each call of the fused kernel: the parameters, gradients and moments, as lists of views of
+        the flat buffers, one call per distinct learning rate.
+
+        The kernel steps each tensor of its list on the CPU's vectors, and the last ``numel % vector width``
+        elements of a tensor one by one, which rounds differently. So that a member steps exactly as its SB3 class's
+        Adam steps that member's parameters, each of them one tensor, a member's part of a parameter whose size is not
+        a multiple of :data:`~sb3_dbrm.fleet.networks.ALIGNMENT` (the output bias, of n_actions entries) is a tensor of
+        its own. A parameter whose size is one is stored, all members together, as one tensor (its padding included,
+        zeros that stay zero), where the learning rate is shared; with a learning rate per member, each member's
+        part of every parameter is its own tensor, in the call of its rate.
+        """
+        from sb3_dbrm.fleet.networks import ALIGNMENT
+
+        assert self.storage is not None and self.grad_storage is not None
+        buffers = (self.storage, self.grad_storage, self._flat[0], self._flat[1])
+        by_rate: dict[float, list[int]] = {}
+        for k, lr in enumerate(learning_rates):
+            by_rate.setdefault(float(lr), []).append(k)
+        shared = len(by_rate) == 1
+        groups = []
+        for lr, members in by_rate.items():
+            regions: list[tuple[int, int]] = []  # (start, end) in the flat buffers
+            for param in self.params:
+                start, size = param.storage_offset(), param[0].numel()
+                if shared and size % ALIGNMENT == 0:
+                    padded = -(-param.numel() // ALIGNMENT) * ALIGNMENT
+                    regions.append((start, start + padded))
+                else:
+                    regions.extend((start + k * size, start + (k + 1) * size) for k in members)
+            merged: list[tuple[int, int]] = []
+            for begin, end in sorted(regions):
+                if (
+                    merged
+                    and merged[-1][1] == begin
+                    and (end - begin) % ALIGNMENT == 0
+                    and not (merged[-1][1] - merged[-1][0]) % ALIGNMENT
+                ):
+                    merged[-1] = (merged[-1][0], end)
+                else:
+                    merged.append((begin, end))
+            groups.append((lr, tuple([buffer[begin:end] for begin, end in merged] for buffer in buffers)))
+        return groups
+
     @th.no_grad()
     def step(self) -> None:
         """One Adam step of every member, from the parameters' gradients."""
         self.step_count += 1
         if self.storage is not None:
             assert self.grad_storage is not None
-            exp_avg, exp_avg_sq, steps = self._flat
-            if self.shared_lr is not None:
-                self._fused([self.storage], [self.grad_storage], [exp_avg], [exp_avg_sq], [steps], self.shared_lr)
-            else:
-                self._written_out(self.storage, self.grad_storage, exp_avg, exp_avg_sq, self._lr_flat)
-                steps.add_(1)
+            steps = self._flat[2]
+            steps.add_(1)
+            for lr, tensors in self._groups:
+                if self.fused:
+                    self._fused(*tensors, [steps] * len(tensors[0]), lr, count=False)
+                else:
+                    for param, grad, exp_avg, exp_avg_sq in zip(*tensors, strict=True):
+                        self._single_tensor(param, grad, exp_avg, exp_avg_sq, lr)
             return
         if self.torch_adam is not None:
             if self._fused_state is None or self.params[0].device.type != "cpu":
@@ -113,10 +162,17 @@ class StackedAdam:
         exp_avg_sqs: list[th.Tensor],
         steps: list[th.Tensor],
         lr: float,
+        count: bool = True,
     ) -> None:
-        """What ``torch.optim.Adam(fused=True).step()`` does (``torch.optim.adam._fused_adam``), called directly."""
+        """
+        What ``torch.optim.Adam(fused=True).step()`` does (``torch.optim.adam._fused_adam``), called directly.
+
+        :param count: add one to the step counts first (``False``: the caller did, e.g. where one count is listed
+            for several tensors)
+        """
         beta1, beta2 = self.betas
-        th._foreach_add_(steps, 1)
+        if count:
+            th._foreach_add_(steps, 1)
         th._fused_adam_(
             params,
             grads,
@@ -134,6 +190,19 @@ class StackedAdam:
             grad_scale=None,
             found_inf=None,
         )
+
+    def _single_tensor(self, param: th.Tensor, grad: th.Tensor, exp_avg: th.Tensor, exp_avg_sq: th.Tensor, lr: float) -> None:
+        """``torch.optim.adam._single_tensor_adam``'s operations on one tensor (no weight decay, AMSGrad, capturable)."""
+        beta1, beta2 = self.betas
+        step = float(self.step_count)
+        exp_avg.lerp_(grad, 1 - beta1)
+        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        bias_correction1 = 1 - beta1**step
+        bias_correction2 = 1 - beta2**step
+        step_size = lr / bias_correction1
+        bias_correction2_sqrt = bias_correction2**0.5
+        denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
+        param.addcdiv_(exp_avg, denom, value=-step_size)
 
     def _written_out(
         self, param: th.Tensor, grad: th.Tensor, exp_avg: th.Tensor, exp_avg_sq: th.Tensor, lr: th.Tensor
@@ -228,11 +297,20 @@ def clip_member_grad_norms(grads: list[th.Tensor], max_norm: float) -> th.Tensor
     :param max_norm: the maximum norm
     :return: the norms before clipping, shape (K,)
     """
-    per_tensor = th.stack([th.linalg.vector_norm(grad, dim=tuple(range(1, grad.dim()))) for grad in grads])
-    norms = th.linalg.vector_norm(per_tensor, dim=0)
+    # each norm reduced in memory order, as torch's clip_grad_norm_ reduces a member's own contiguous tensors: a weight
+    # (K, in, out) is laid out as (K, out, in) (a transposed view), and the (K, n_tensors) norms contiguous per member
+    per_tensor = th.stack([th.linalg.vector_norm(_memory_order(grad), dim=tuple(range(1, grad.dim()))) for grad in grads], 1)
+    norms = th.linalg.vector_norm(per_tensor, dim=1)
     coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
     if coef.device.type == "cpu" and bool((coef == 1.0).all()):
         return norms  # multiplying by 1 changes nothing: skip a pass over every gradient
     for grad in grads:
         grad.mul_(coef.view(-1, *([1] * (grad.dim() - 1))))
     return norms
+
+
+def _memory_order(tensor: th.Tensor) -> th.Tensor:
+    """The tensor, or its transpose of the last two dimensions where that one is contiguous (the same elements)."""
+    if tensor.dim() == 3 and not tensor.is_contiguous() and tensor.transpose(1, 2).is_contiguous():
+        return tensor.transpose(1, 2)
+    return tensor

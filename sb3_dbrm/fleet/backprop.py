@@ -100,7 +100,8 @@ class StackedBackprop:
             layer_input = self._inputs if i == 0 else self._outputs[i - 1]
             assert layer_input is not None
             weight, bias = self._weights[i], self._biases[i]
-            th.bmm(layer_input.transpose(1, 2), grad, out=weight.grad)
+            # d loss / d W as SB3's autograd computes it for F.linear, gᵀ x, straight into the (out, in) layout
+            th.bmm(grad.transpose(1, 2), layer_input, out=weight.grad.transpose(1, 2))  # type: ignore[union-attr]
             th.sum(grad, dim=1, keepdim=True, out=bias.grad)
             if i == 0:
                 break

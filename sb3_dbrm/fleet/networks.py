@@ -92,9 +92,18 @@ class StackedQNetwork(nn.Module):
             end += _padded(shape[0] * shape[1] * shape[2])
         self.storage = th.zeros(end, device=device)
         self.grad_storage: th.Tensor | None = None
-        views = [self.storage[at : at + a * b * c].view(a, b, c) for at, (a, b, c) in zip(offsets, shapes, strict=True)]
-        self.weights = nn.ParameterList([nn.Parameter(view) for view in views[0::2]])
-        self.biases = nn.ParameterList([nn.Parameter(view) for view in views[1::2]])
+        views = [self.storage[at : at + a * b * c] for at, (a, b, c) in zip(offsets, shapes, strict=True)]
+        # a weight is (K, in, out), laid out in memory as K of SB3's (out, in) matrices (a transposed view): the
+        # batched products then read it as SB3's ``F.linear`` reads its weight, and give its numbers bit for bit
+        # (laid out (in, out), an output layer of a few columns and the first layer's weight gradient round
+        # differently, and run slower)
+        weights = [
+            view.view(k, n_out, n_in).transpose(1, 2) for view, (k, n_in, n_out) in zip(views[0::2], shapes[0::2], strict=True)
+        ]
+        self.weights = nn.ParameterList([nn.Parameter(view) for view in weights])
+        self.biases = nn.ParameterList(
+            [nn.Parameter(view.view(shape)) for view, shape in zip(views[1::2], shapes[1::2], strict=True)]
+        )
         self.activation = activation_fn()
         self.head_activation = head.activation_fn() if head is not None else None
 

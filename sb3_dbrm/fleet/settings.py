@@ -231,6 +231,7 @@ class FleetSettings:
         if defaults["weight_decay"] or defaults["amsgrad"] or defaults["maximize"]:
             raise ValueError("the fleet's Adam has no weight decay, AMSGrad nor maximize")
         self.adam_betas, self.adam_eps = tuple(defaults["betas"]), float(defaults["eps"])
+        self.adam_fused = bool(defaults.get("fused"))  # DBRM's policy asks for the fused kernel; SB3's DQN does not
         self.observation_space, self.action_space = template.observation_space, template.action_space
         self.buffer_size, self.batch_size = int(template.buffer_size), int(template.batch_size)
         self.learning_starts, self.gamma = int(template.learning_starts), float(template.gamma)
@@ -269,7 +270,12 @@ class FleetSettings:
             self._beta_rows = self.residual_weight.repeat_interleave(self.batch_size).unsqueeze(1)
             self._beta_members = self.residual_weight.view(-1, 1, 1)
         if isinstance(self.p, th.Tensor):
-            self._p_is_two = self.p.squeeze(1) == 2.0
+            # the members of each distinct p, whose losses are computed with p a number, as their SB3 class computes
+            # them (a power with a tensor exponent rounds differently from one with a number)
+            self._p_groups = [
+                (value, th.tensor([k for k, p in enumerate(ps) if p == value], device=self.device))
+                for value in dict.fromkeys(ps)
+            ]
         # the loss and its gradient with respect to δ in closed form, where there is one (not for the p-norms)
         p_norm = isinstance(self.p, th.Tensor) or (self.algo == "pnorm_dbrm" and self.p != 2.0)
         self._loss_and_grad = huber_loss_and_grad if self.loss == "huber" else None if p_norm else squared_loss_and_grad
@@ -302,7 +308,13 @@ class FleetSettings:
             self._target_pass = StackedBackprop(self.q_target, gradients=False)
         grad_storage = self.q_net.attach_grads()  # every .grad a view of one flat buffer, Adam's input
         self.optimizer = StackedAdam(
-            self._parameters, self.learning_rates, self.adam_betas, self.adam_eps, self.q_net.storage, grad_storage
+            self._parameters,
+            self.learning_rates,
+            self.adam_betas,
+            self.adam_eps,
+            self.q_net.storage,
+            grad_storage,
+            self.adam_fused,
         )
         self.streams = MemberStreams(
             self.seeds, self.batch_size, int(self.action_space.n), int(self.action_space.start), self.device

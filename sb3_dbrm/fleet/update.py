@@ -73,7 +73,11 @@ class FleetUpdate(FleetSettings):
         if self.loss == "huber":
             return huber_loss(delta)
         if isinstance(self.p, th.Tensor):
-            return th.where(self._p_is_two, squared_loss(delta), power_mean_loss(delta, self.p))
+            losses = delta.new_empty(delta.shape[0])
+            for p, members in self._p_groups:
+                rows = delta.index_select(0, members)
+                losses = losses.index_copy(0, members, squared_loss(rows) if p == 2.0 else power_mean_loss(rows, p))
+            return losses
         if self.algo == "pnorm_dbrm" and self.p != 2.0:
             return power_mean_loss(delta, self.p)
         return squared_loss(delta)
