@@ -14,7 +14,6 @@ seeded initial states (``evaluate_protocol``, ε = 0, seed 10 000 + s). Each fin
 """
 
 import argparse
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -30,6 +29,7 @@ import torch as th
 from sb3_dbrm import DBRM, DSBRM, PNormDBRM
 from sb3_dbrm.common.evaluation import evaluate_protocol
 from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS, THESIS_HYPERPARAMS
+from sb3_dbrm.experiments.speed import cpu_model
 from sb3_dbrm.experiments.storage import atomic_write_bytes
 from sb3_dbrm.reports import defaults as rule
 
@@ -50,17 +50,6 @@ CONFIRM_SEEDS = tuple(range(100, 110))
 CONFIRM_ARMS = (("defaults", "Acrobot-v1"), ("defaults", "CartPole-v1"))
 CONFIRM_FIELDS = ["settings", "env", "seed", "timesteps", "score", "train_seconds", "cpu"]
 ALGOS = {"dbrm": DBRM, "pnorm_dbrm": PNormDBRM, "dsbrm": DSBRM}
-
-
-def cpu_model() -> str:
-    """The CPU's model name, printed beside every timing."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def write_frame(frame: pd.DataFrame, path: Path) -> None:

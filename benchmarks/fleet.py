@@ -1,6 +1,7 @@
 """Fleet throughput against SB3 measured in the same run: online agent-steps/s, offline member-updates/s, memory, FLOP/s.
 
     python benchmarks/fleet.py [--envs CartPole-v1 Acrobot-v1 MountainCar-v0] [--sizes 1 8 32 128] [--threads 1]
+        [--out results/fleet]
 
 - Online: SB3's DQN and the project's DBRM (one model, one process), each after its ``learning_starts``
   transitions, learning ``--sb3-steps`` steps; fleets of DBRM (and DQN at the largest size) of K members
@@ -14,13 +15,18 @@
   gradients of every layer but the first), times the measured update rate, beside the rate of the same
   products run back to back without autograd (``torch.bmm``): what this machine's BLAS reaches on these shapes.
 - The thesis profile's compute: its agent-steps and gradient steps, in hours at SB3's and at the fleet's rates.
+
+With ``--out``, the rates and ratios go to ``speed.csv`` there (one row per contender, with the CPU model and the
+baseline measured in the same run) and the ratio against K to ``speed.png``.
 """
 
 import argparse
+import csv
 import itertools
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import gymnasium as gym
 import torch as th
@@ -28,7 +34,7 @@ from stable_baselines3 import DQN
 
 from sb3_dbrm import DBRM
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
-from sb3_dbrm.experiments.speed import random_dataset
+from sb3_dbrm.experiments.speed import cpu_model, random_dataset
 from sb3_dbrm.fleet import Fleet
 from sb3_dbrm.offline import TransitionDataset, train_offline
 
@@ -167,6 +173,34 @@ def thesis_compute() -> tuple[int, int]:
     return agent_steps + sum(datasets.values()), gradient_steps
 
 
+def write_results(out: Path, rows: list[dict], sizes: list[int]) -> None:
+    """``speed.csv`` (every rate with its baseline and ratio) and ``speed.png`` (the ratio against K)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "speed.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for mode, env in dict.fromkeys((row["mode"], row["env"]) for row in rows):
+        points = sorted((row["k"], row["ratio"]) for row in rows if (row["mode"], row["env"]) == (mode, env) and row["k"] > 0)
+        points = [(k, ratio) for k, ratio in points if k in sizes]
+        ax.plot([k for k, _ in points], [ratio for _, ratio in points], marker="o", label=f"{mode}, {env}")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("fleet size K (members)")
+    ax.set_ylabel("rate / SB3's (same run)")
+    ax.set_title(f"Fleet DBRM against one SB3 model per process\n{rows[0]['cpu']}, one torch thread", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "speed.png", dpi=120)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["CartPole-v1", "Acrobot-v1", "MountainCar-v0"])
@@ -176,10 +210,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--offline-steps", type=int, default=300, help="fleet gradient steps timed")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--out", type=Path, default=None, help="folder for speed.csv and speed.png")
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
     largest = max(args.sizes)
-    print(f"torch {th.__version__}, {th.get_num_threads()} thread(s); thesis settings; rates in agent-steps/s\n")
+    cpu = cpu_model()
+    print(f"{cpu}; torch {th.__version__}, {th.get_num_threads()} thread(s); thesis settings; rates in agent-steps/s\n")
+    records: list[dict] = []
+
+    def record(mode: str, env_id: str, contender: str, k: int, rate: float, base: float, baseline: str) -> None:
+        records.append(
+            dict(
+                mode=mode,
+                env=env_id,
+                contender=contender,
+                k=k,
+                rate=round(rate, 1),
+                baseline=baseline,
+                baseline_rate=round(base, 1),
+                ratio=round(rate / base, 2),
+                cpu=cpu,
+                threads=th.get_num_threads(),
+            )
+        )
 
     online: dict[str, dict[str, float]] = {}
     print("## Online (environment step + gradient step of every member)\n")
@@ -199,6 +252,10 @@ def main(argv: list[str] | None = None) -> None:
         cells += [f"{rates[f'fleet{k}']:.0f} ({rates[f'fleet{k}'] / base:.1f}×)" for k in args.sizes]
         cells.append(f"{rates['dqn_fleet']:.0f} ({rates['dqn_fleet'] / base:.1f}×)")
         print(f"| {env_id} | " + " | ".join(cells) + " |", flush=True)
+        record("online", env_id, "sb3_dbrm", 0, rates["dbrm"], base, "sb3_dqn")
+        for k in args.sizes:
+            record("online", env_id, "fleet_dbrm", k, rates[f"fleet{k}"], base, "sb3_dqn")
+        record("online", env_id, "fleet_dqn", largest, rates["dqn_fleet"], base, "sb3_dqn")
 
     print("\n## Offline (member gradient steps per second, one shared 50k-transition dataset)\n")
     dataset = random_dataset(args.envs[0], 50_000)
@@ -214,6 +271,9 @@ def main(argv: list[str] | None = None) -> None:
     cells = [f"{offline['dqn']:.0f}", f"{offline['dbrm']:.0f}"]
     cells += [f"{offline[f'fleet{k}']:.0f} ({offline[f'fleet{k}'] / base:.1f}×)" for k in args.sizes]
     print("| member-updates/s | " + " | ".join(cells) + " |")
+    print(f"\n(ratios against train_offline DBRM, measured in the same run; {cpu})")
+    for k in args.sizes:
+        record("offline", args.envs[0], "fleet_dbrm", k, offline[f"fleet{k}"], base, "train_offline_dbrm")
 
     print(f"\n## Memory per member (online, buffer {THESIS_HYPERPARAMS['buffer_size']}, K={largest})\n")
     print("| env | algo | replay buffer | parameters | Adam | target | total |")
@@ -230,7 +290,7 @@ def main(argv: list[str] | None = None) -> None:
     limit = batched_product_rate(layer_sizes, rows, largest)
     print(f"\n## Arithmetic rate at K={largest} ({args.envs[0]}, DBRM offline update)\n")
     print(f"update's matrix products: {reached / 1e9:.1f} GFLOP/s; the same products with torch.bmm: {limit / 1e9:.1f}")
-    print(f"fraction of the batched-product rate: {reached / limit:.0%}")
+    print(f"fraction of the batched-product rate: {reached / limit:.0%} ({cpu})")
 
     agent_steps, gradient_steps = thesis_compute()
     print("\n## The thesis profile's compute on this machine (one core)\n")
@@ -240,6 +300,9 @@ def main(argv: list[str] | None = None) -> None:
     fleet_hours = (agent_steps / fleet_online + gradient_steps / offline[f"fleet{min(32, largest)}"]) / 3600
     k = min(32, largest)
     print(f"one SB3 model per process: {sb3_hours:.1f} core-hours; fleets of K={k}: {fleet_hours:.1f} core-hours")
+    if args.out is not None:
+        write_results(args.out, records, args.sizes)
+        print(f"\nwrote {args.out / 'speed.csv'} and {args.out / 'speed.png'}")
 
 
 if __name__ == "__main__":

@@ -9,8 +9,10 @@ times of its offline training and of its online learning and collecting by the r
 measured with the planned rates.
 """
 
+import platform
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -53,6 +55,17 @@ class Speed:
         if self.online_rate is None or self.online_reference is None:
             return self.factor
         return self.online_rate / self.online_reference
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``, else ``platform.processor()``), printed beside every timing."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
 
 
 def random_dataset(env_id: str, n: int, seed: int = 0) -> TransitionDataset:
