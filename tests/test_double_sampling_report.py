@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_dbrm.experiments import reproduce
+from sb3_dbrm.experiments import reproduce, settings
 from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
 from sb3_dbrm.reports.double_sampling import double_sampling_claims, double_sampling_table
 from sb3_dbrm.reports.thesis import BREAKDOWN, MARGINS
@@ -88,7 +88,7 @@ def test_a_tiny_real_noise_sweep_end_to_end(tmp_path, monkeypatch, capsys):
     tiny.update({f"hyperparams.{algo}.learning_starts": 100 for algo in ("dqn", "dbrm", "dsbrm")})
     profile = {"noise": tiny, "noise_envs": {**tiny, "grid.env": ["CartPole-v1"]}}
     monkeypatch.setitem(reproduce.PROFILES, "tiny", profile)
-    monkeypatch.setitem(reproduce.PROFILE_BIAS_STATES, "tiny", 10)
+    monkeypatch.setitem(settings.PROFILE_BIAS_STATES, "tiny", 10)
     assert reproduce.main(["noise", "--profile", "tiny", "--out", str(tmp_path), "--workers", "1"]) == 0
     out = capsys.readouterr().out
     assert MAIN in out and SUPPORT in out
@@ -106,7 +106,7 @@ def test_a_tiny_real_noise_sweep_end_to_end(tmp_path, monkeypatch, capsys):
 
 
 def test_dsbrm_is_a_sweep_algorithm_online_only():
-    from sb3_dbrm.experiments.spec import SpecError, parse_spec
+    from sb3_dbrm.experiments import SpecError, parse_spec
 
     spec = parse_spec({"n_timesteps": 100, "grid": {"algo": ["dsbrm"], "env": ["CartPole-v1"]}})
     assert spec.runs[0].algo == "dsbrm"

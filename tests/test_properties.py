@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from sb3_dbrm import DBRM, PNormDBRM
 from sb3_dbrm.common.checks import DQN_RULES
-from sb3_dbrm.experiments.spec import SpecError, load_spec
+from sb3_dbrm.experiments import SpecError, load_spec
 from sb3_dbrm.experiments.sweep import main as sweep_main
 from sb3_dbrm.wrappers import RandomActionWrapper
 from sb3_dbrm.zoo import ZooConfigError, ZooExperimentManager

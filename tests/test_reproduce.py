@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from sb3_dbrm.experiments.profiles import NEEDS, PROFILES, profile_spec
-from sb3_dbrm.experiments.reproduce import main, setting_changes
+from sb3_dbrm.experiments.reproduce import main
+from sb3_dbrm.experiments.settings import setting_changes
 from sb3_dbrm.experiments.spec import parse_spec
 from sb3_dbrm.reports import thesis
 from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, UNDERPOWERED

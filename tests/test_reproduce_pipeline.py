@@ -13,16 +13,19 @@ import pandas as pd
 import pytest
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
-from sb3_dbrm.experiments import reproduce as reproduce_module
-from sb3_dbrm.experiments.plan import FLEET_OFFLINE_RATE, FLEET_ONLINE_RATE, SB3_ONLINE_RATE, fleet_rate, plan, plan_text
+from sb3_dbrm.experiments import reproduction_runs
+from sb3_dbrm.experiments.configs import RunConfig
+from sb3_dbrm.experiments.plan import plan
+from sb3_dbrm.experiments.plan_table import plan_text
 from sb3_dbrm.experiments.profiles import EXPERIMENTS, profile_spec
+from sb3_dbrm.experiments.rates import FLEET_OFFLINE_RATE, FLEET_ONLINE_RATE, SB3_ONLINE_RATE, fleet_rate
 from sb3_dbrm.experiments.record import Record
-from sb3_dbrm.experiments.reproduce import Reproduction, main, reproduce
+from sb3_dbrm.experiments.reproduce import main, reproduce
+from sb3_dbrm.experiments.reproduction import Reproduction
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
+from sb3_dbrm.experiments.runner import SweepReport
 from sb3_dbrm.experiments.runs import Outcome, run_folder
-from sb3_dbrm.experiments.spec import RunConfig
 from sb3_dbrm.experiments.storage import CONFIG_FILE, DONE_FILE, atomic_write_json
-from sb3_dbrm.experiments.sweep import SweepReport
 
 
 def finish(run: RunConfig, root: Path, final: float = 100.0) -> None:
@@ -231,7 +234,7 @@ def _fake_sweeps(monkeypatch: pytest.MonkeyPatch) -> list[str]:
             reports.append(SweepReport([], 0, root / spec.name / "results.csv"))
         return reports
 
-    monkeypatch.setattr(reproduce_module, "run_sweeps", run_sweeps)
+    monkeypatch.setattr(reproduction_runs, "run_sweeps", run_sweeps)
     return sweeps
 
 
@@ -295,7 +298,7 @@ def test_recorded_runs_are_not_trained_again(tmp_path, monkeypatch):
             finish(run, root)
         return [SweepReport([], 0, root / spec.name / "results.csv")]
 
-    monkeypatch.setattr(reproduce_module, "run_sweeps", run_sweeps)
+    monkeypatch.setattr(reproduction_runs, "run_sweeps", run_sweeps)
     (section,) = reproduce(["onpolicy"], "smoke", tmp_path, workers=1, progress=False)
     assert trained == [run.run_id for run in runs[5:]] and section.progress is None
     assert "5 runs reused (5 from results.csv)" in (tmp_path / "REPORT.md").read_text()
@@ -315,7 +318,7 @@ def test_the_record_is_written_as_each_task_ends(tmp_path, monkeypatch):
             recorded.append(sorted(set(pd.read_csv(tmp_path / "results.csv")["run_id"])))
         return [SweepReport([], 0, root / spec.name / "results.csv")]
 
-    monkeypatch.setattr(reproduce_module, "run_sweeps", run_sweeps)
+    monkeypatch.setattr(reproduction_runs, "run_sweeps", run_sweeps)
     reproduce(["onpolicy"], "smoke", tmp_path, workers=1, progress=False)
     assert recorded == [sorted(run.run_id for run in runs[:end]) for end in (4, 8, 12)]
 
@@ -492,7 +495,7 @@ def test_the_plan_of_a_collection_in_its_acting_phase_counts_its_learning_done(t
 
 
 def test_the_planned_time_is_the_runners_schedule():
-    from sb3_dbrm.experiments.plan import PlannedTask, schedule
+    from sb3_dbrm.experiments.tasks import PlannedTask, schedule
 
     def training(seconds: float, size: int, number: int, *needs: str) -> PlannedTask:
         return PlannedTask(seconds, (1, -size, number), frozenset(needs))

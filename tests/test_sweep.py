@@ -386,7 +386,7 @@ class FifoPool:
 
 def test_sweeps_run_together_fill_the_workers_and_start_collections_and_large_tasks_first(tmp_path, monkeypatch):
 
-    from sb3_dbrm.experiments.sweep import run_sweeps
+    from sb3_dbrm.experiments import run_sweeps
 
     envs = ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"]
     online = parse_spec(tiny_spec(name="first", grid={"algo": ["dbrm"], "env": envs, "seed": [0, 1]}))

@@ -35,9 +35,9 @@ from typing import Any
 import torch as th
 
 from sb3_dbrm import DSBRM
+from sb3_dbrm.experiments.configs import DatasetConfig
 from sb3_dbrm.experiments.fleet_runs import FLEETS_FOLDER, with_held_folders
 from sb3_dbrm.experiments.runs import Outcome, dataset_folder, model_kwargs
-from sb3_dbrm.experiments.spec import DatasetConfig
 from sb3_dbrm.experiments.storage import (
     CONFIG_FILE,
     DONE_FILE,

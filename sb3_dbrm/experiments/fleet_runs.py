@@ -30,9 +30,9 @@ import torch as th
 
 from sb3_dbrm import DSBRM
 from sb3_dbrm.common.diagnostics import value_calibration
+from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.runs import Outcome, load_dataset, make_env, model_kwargs, run_folder
-from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig
 from sb3_dbrm.experiments.storage import (
     CONFIG_FILE,
     DONE_FILE,

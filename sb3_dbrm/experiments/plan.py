@@ -1,16 +1,14 @@
 """
 The planned compute of a reproduction: the work left in each sweep and its expected wall time at the measured
-rates, as ``reproduce`` prints it before it starts.
+rates (printed by :mod:`~sb3_dbrm.experiments.plan_table`).
 """
 
-import heapq
 import os
 from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import numpy as np
-
+from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig, SweepSpec
 from sb3_dbrm.experiments.fleet_datasets import (
     DatasetGroup,
     fleet_collects,
@@ -20,43 +18,19 @@ from sb3_dbrm.experiments.fleet_datasets import (
 )
 from sb3_dbrm.experiments.fleet_runs import FleetGroup, fleet_supports, group_runs
 from sb3_dbrm.experiments.profiles import experiment_sweeps, hyperparameter, only_envs, profile_spec
+from sb3_dbrm.experiments.rates import (
+    FLEET_ACTING_RATE,
+    FLEET_OFFLINE_RATE,
+    FLEET_ONLINE_RATE,
+    SB3_OFFLINE_RATE,
+    SB3_ONLINE_RATE,
+    fleet_rate,
+)
 from sb3_dbrm.experiments.record import Record
 from sb3_dbrm.experiments.runs import dataset_folder, run_folder
-from sb3_dbrm.experiments.spec import DatasetConfig, RunConfig, SweepSpec
-from sb3_dbrm.experiments.speed import SPEED_MEMBERS, Speed
 from sb3_dbrm.experiments.storage import is_done
-from sb3_dbrm.experiments.sweep import task_order, waits_for
+from sb3_dbrm.experiments.tasks import PlannedTask, schedule, task_order, waits_for
 from sb3_dbrm.fleet.progress import read_progress
-from sb3_dbrm.reports.sections import steps_text
-
-# Measured on this 2-core machine, one torch thread per task, at the thesis settings (64-64 tanh, batch 32, one
-# gradient step per env step), from the README: "Fleet throughput" (python benchmarks/fleet.py --rounds 2, the mean
-# over CartPole, Acrobot and MountainCar), "Throughput" (PNormDBRM at 592/637 of DBRM's rate) and DSBRM's cost
-# (510 env steps/s). Online: agent-steps per second (each an env step and a gradient step); offline: gradient
-# steps per second. Fleets: the total over their K members, by K.
-# Double DQN is counted at DQN's rates (not measured; one more forward pass of the online network per update).
-SB3_ONLINE_RATE = {"dqn": 561.0, "double_dqn": 561.0, "dbrm": 617.0, "pnorm_dbrm": 574.0, "dsbrm": 510.0}
-SB3_OFFLINE_RATE = {"dqn": 727.0, "double_dqn": 727.0, "dbrm": 875.0, "pnorm_dbrm": 813.0}
-FLEET_ONLINE_RATE = {1: 780.0, 8: 4512.0, 32: 9914.0, 128: 12995.0}
-FLEET_OFFLINE_RATE = {1: 1304.0, 8: 6187.0, 32: 12990.0, 128: 16690.0}
-# a fleet of 10 collecting a dataset with a trained policy, nothing learned (benchmarks/fleet_collect.py, the
-# README's "Fleet throughput"): agent-steps per second, all members together; learning collectors run at
-# FLEET_ONLINE_RATE
-FLEET_ACTING_RATE = 62_939.0
-# a plan longer than this (at the rates above) is scaled by this machine's speed now, measured in a few seconds
-SPEED_CHECK_ABOVE = 15 * 60.0
-
-
-def fleet_rate(rates: dict[int, float], members: int) -> float:
-    """
-    A fleet's rate, interpolated between the measured fleet sizes on log scales (the end ones beyond them).
-
-    :param rates: measured rate by number of members (:data:`FLEET_ONLINE_RATE`, :data:`FLEET_OFFLINE_RATE`)
-    :param members: the fleet's members
-    :return: steps per second, all members together
-    """
-    sizes = sorted(rates)
-    return float(np.exp(np.interp(np.log(members), np.log(sizes), np.log([rates[size] for size in sizes]))))
 
 
 def online_updates(run: RunConfig | DatasetConfig, n_steps: int) -> int:
@@ -113,58 +87,6 @@ class SweepPlan:
     def finish(self) -> float:
         """When its last task ends: with the invocation's other sweeps if planned with them, else alone."""
         return self.seconds if self.done_after is None else self.done_after
-
-
-@dataclass(frozen=True)
-class PlannedTask:
-    """
-    One task of the runner as the plan counts it.
-
-    :param seconds: its expected wall time
-    :param order: its place among the tasks ready at once (:func:`~sb3_dbrm.experiments.sweep.task_order`)
-    :param needs: the datasets it waits for (those no planned task collects are there already)
-    :param settles: the datasets it collects
-    """
-
-    seconds: float
-    order: tuple[int, int, int]
-    needs: frozenset[str] = frozenset()
-    settles: frozenset[str] = frozenset()
-
-
-def schedule(tasks: list[PlannedTask], workers: int) -> list[float]:
-    """
-    The sweep runner's schedule, simulated: when each task ends. A task is ready once the datasets it needs are
-    collected; whenever a worker is free it takes the first ready task by ``order``
-    (:func:`~sb3_dbrm.experiments.sweep.run_sweeps`).
-
-    :param tasks: the tasks, of one sweep or of several run together
-    :param workers: parallel tasks
-    :return: each task's end, in seconds from the first one's start
-    """
-    settled_by = [task.settles for task in tasks]
-    unsettled: set[str] = set().union(*settled_by)
-    waiting = list(range(len(tasks)))
-    ready: list[tuple[tuple[int, int, int], int]] = []
-    ends = [0.0] * len(tasks)
-
-    def release() -> None:
-        for index in [index for index in waiting if not tasks[index].needs & unsettled]:
-            waiting.remove(index)
-            heapq.heappush(ready, (tasks[index].order, index))
-
-    release()
-    running: list[tuple[float, int]] = []  # (end, task)
-    now = 0.0
-    while ready or running:
-        while ready and len(running) < workers:
-            _, index = heapq.heappop(ready)
-            ends[index] = now + tasks[index].seconds
-            heapq.heappush(running, (ends[index], index))
-        now, index = heapq.heappop(running)
-        unsettled -= settled_by[index]
-        release()
-    return ends
 
 
 def _collection_progress(
@@ -372,87 +294,3 @@ def plan(
     tasks = [task for sweep_plan in plans for task in sweep_plan.tasks]
     ends = iter(schedule(tasks, max(1, min(workers, os.cpu_count() or 1))))
     return [replace(p, done_after=max((next(ends) for _ in p.tasks), default=0.0)) for p in plans]
-
-
-def _duration(seconds: float) -> str:
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    return f"{seconds / 60:.0f} min" if seconds < 90 * 60 else f"{seconds / 3600:.1f} h"
-
-
-def plan_text(plans: list[SweepPlan], experiments: list[str], workers: int, engine: str, speed: Speed | None = None) -> str:
-    """
-    The planned compute as the command prints it before it starts: per sweep and in total.
-
-    :param plans: the output of :func:`plan`
-    :param experiments: the experiments asked for (those without a sweep of their own are named below the table)
-    :param workers: parallel tasks
-    :param engine: ``fleet`` or ``sb3``
-    :param speed: the speed the plans were scaled by, measured just before (``None``: the measured rates as they are)
-    :return: the text
-    """
-    parallel = max(1, min(workers, os.cpu_count() or 1))
-    header = ("experiment", "sweep", "runs done", "agent-steps", "gradient steps", "datasets", "done after")
-    rows = [
-        (
-            p.experiment,
-            p.sweep,
-            f"{p.n_done} of {p.n_runs}",
-            steps_text(p.agent_steps),
-            steps_text(p.gradient_steps),
-            str(p.n_datasets),
-            _duration(p.finish),
-        )
-        for p in plans
-    ]
-    total = (
-        "total",
-        "",
-        f"{sum(p.n_done for p in plans)} of {sum(p.n_runs for p in plans)}",
-        steps_text(sum(p.agent_steps for p in plans)),
-        steps_text(sum(p.gradient_steps for p in plans)),
-        str(sum(p.n_datasets for p in plans)),
-        _duration(max((p.finish for p in plans), default=0.0)),
-    )
-    widths = [max(len(row[i]) for row in (header, *rows, total)) for i in range(len(header))]
-
-    def line(cells: tuple[str, ...]) -> str:
-        # names to the left, numbers to the right
-        padded = (
-            cell.ljust(width) if i < 2 else cell.rjust(width)
-            for i, (cell, width) in enumerate(zip(cells, widths, strict=True))
-        )
-        return "  ".join(padded).rstrip()
-
-    if speed is None:
-        rates = '(README, "Fleet throughput"); evaluations and the load of other jobs not counted.'
-    else:
-        online = ""
-        if speed.online_rate is not None:
-            online = (
-                f" and {speed.online_factor:.2f} online ({speed.online_rate:,.0f} agent-steps/s learning against"
-                f" {speed.online_reference:,.0f})"
-            )
-        rates = (
-            f'(README, "Fleet throughput") times {speed.factor:.2f} offline{online}, this machine\'s speed now, other'
-            f" jobs' load included (a DBRM fleet of {SPEED_MEMBERS} made {speed.rate:,.0f} updates/s offline just now"
-            f" against {speed.reference:,.0f} then); evaluations not counted."
-        )
-    resumed = sum(p.resumed for p in plans)
-    if resumed:
-        rates += (
-            f"\n{resumed} fleet{' resumes' if resumed == 1 else 's resume'} from {'its' if resumed == 1 else 'their'}"
-            " checkpoints: their steps and times are what is left of them."
-        )
-    lines = [
-        f"Planned compute ({engine} engine, {parallel} task{'s' if parallel > 1 else ''} at a time): an estimate, at the"
-        " rates measured on a 2-core machine",
-        rates,
-        'The sweeps run together, on one pool of workers: "done after" is when each one\'s last task is expected to end.',
-        line(header),
-        *(line(row) for row in rows),
-        line(total),
-    ]
-    others = {"chain": "tabular, seconds", "drift": "analysis of the onpolicy and offline models, minutes"}
-    lines += [f"{name}: {others[name]}" for name in experiments if name in others]
-    return "\n".join(lines)

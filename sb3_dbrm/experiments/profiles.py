@@ -12,7 +12,9 @@ from typing import Any, cast
 import yaml
 
 from sb3_dbrm.common.thesis import thesis_settings
-from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SweepSpec, parse_spec
+from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig, SweepSpec
+from sb3_dbrm.experiments.spec import parse_spec
+from sb3_dbrm.experiments.spec_checks import ALGORITHMS
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
 SPEC_FILES = {

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from sb3_dbrm.experiments.configs import SweepSpec
 from sb3_dbrm.experiments.results import write_csv
-from sb3_dbrm.experiments.spec import SweepSpec
 from sb3_dbrm.experiments.tables import BIAS_SCHEMA, DRIFT_SCHEMA, RESULTS_SCHEMA, RUNS_SCHEMA, read_table
 
 RESULTS_FILE = "results.csv"

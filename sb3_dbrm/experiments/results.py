@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_dbrm.common.evaluation import MonteCarloEvaluation
-from sb3_dbrm.experiments.spec import RunConfig
+from sb3_dbrm.experiments.configs import RunConfig
 from sb3_dbrm.experiments.storage import DONE_FILE, atomic_write_bytes
 from sb3_dbrm.experiments.tables import RESULTS_SCHEMA, read_table
 

@@ -29,8 +29,9 @@ from sb3_dbrm.callbacks import BellmanResidualCallback, TerminationCounter, Thes
 from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.common.heads import QHeadPolicy
 from sb3_dbrm.common.thesis import thesis_settings
+from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
-from sb3_dbrm.experiments.spec import ALGORITHMS, HEAD_KWARGS, DatasetConfig, RunConfig, activation_from_name
+from sb3_dbrm.experiments.spec_checks import ALGORITHMS, HEAD_KWARGS, activation_from_name
 from sb3_dbrm.experiments.storage import (
     CONFIG_FILE,
     DONE_FILE,
@@ -135,7 +136,7 @@ def build_model(
     """
     The algorithm of a run, on a single seeded (Monitor-wrapped) environment.
 
-    :param algo: a key of :data:`~sb3_dbrm.experiments.spec.ALGORITHMS`
+    :param algo: a key of :data:`~sb3_dbrm.experiments.spec_checks.ALGORITHMS`
     :param hyperparams: the spec's keyword arguments (``policy`` among them; activation names resolved here), on
         top of the thesis's settings for DBRM and its subclasses (:func:`~sb3_dbrm.common.thesis.thesis_settings`:
         a spec's ``dbrm: {}`` is the thesis's DBRM, whatever the class defaults)

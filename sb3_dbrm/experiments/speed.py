@@ -21,7 +21,7 @@ from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 from sb3_dbrm.offline.dataset import TransitionDataset
 
 # the fleet measured: its size and env, and the offline rate measured with the planned rates
-# (plan.FLEET_OFFLINE_RATE[8], member-updates per second)
+# (rates.FLEET_OFFLINE_RATE[8], member-updates per second)
 SPEED_MEMBERS = 8
 SPEED_ENV = "CartPole-v1"
 

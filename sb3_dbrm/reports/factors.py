@@ -175,7 +175,7 @@ def changes_markdown(changes: dict[str, dict[str, dict[str, list[tuple[str | Non
 
     :param changes: per sweep name, per algorithm (``dqn``, ...), per setting: its ``(before, after)`` values as
         text, ``before`` ``None`` where the thesis settings leave it at the algorithm's default and do not name it
-        (:func:`sb3_dbrm.experiments.reproduce.setting_changes` makes them from the specs that ran)
+        (:func:`sb3_dbrm.experiments.settings.setting_changes` makes them from the specs that ran)
     :return: the lines
     """
     lines = []
