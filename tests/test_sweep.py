@@ -311,7 +311,7 @@ def fake_tasks(monkeypatch, pool, failing: str | None = None) -> None:
     """The sweep runner on ``pool``, with collections and fleets that finish at once (those of env ``failing`` fail)."""
     from contextlib import contextmanager
 
-    from sb3_dbrm.experiments import sweep as sweep_module
+    from sb3_dbrm.experiments import runner
     from sb3_dbrm.experiments.runs import Outcome
 
     @contextmanager
@@ -326,9 +326,9 @@ def fake_tasks(monkeypatch, pool, failing: str | None = None) -> None:
         summary = {"mc_return": 0.0, "ci_low": 0.0, "ci_high": 0.0, "timestep": 100}
         return [Outcome("run", run.run_id, "done", summary=summary) for run in group.runs]
 
-    monkeypatch.setattr(sweep_module, "_executor", executor)
-    monkeypatch.setattr(sweep_module, "execute_dataset_fleet", collect)
-    monkeypatch.setattr(sweep_module, "execute_fleet", train)
+    monkeypatch.setattr(runner, "task_pool", executor)
+    monkeypatch.setattr(runner, "execute_dataset_fleet", collect)
+    monkeypatch.setattr(runner, "execute_fleet", train)
 
 
 @pytest.mark.parametrize("failing", [None, "Acrobot-v1"])
