@@ -91,9 +91,7 @@ class FleetLoops(FleetCheckpoints):
             self._observations = self.env.reset()
             self._episode_returns = np.zeros(self.n_members)
             self._episode_lengths = np.zeros(self.n_members, dtype=np.int64)
-        self.logs.open(self._tb_folders(tensorboard_log), purge_step=self.num_timesteps + 1 if resumed else None)
-        if not resumed and evaluation is not None:
-            self._evaluate(evaluation)  # before any training
+        self._open_run(tensorboard_log, evaluation, resumed)
         interval = checkpoint_interval or max(1, total_timesteps // 10)
         bar = self._progress(progress_bar, total_timesteps)
         try:
@@ -185,9 +183,7 @@ class FleetLoops(FleetCheckpoints):
         resumed = self._try_resume(checkpoint_dir, "offline", gradient_steps, evaluation)
         if not resumed:
             self._start(gradient_steps, evaluation)
-        self.logs.open(self._tb_folders(tensorboard_log), purge_step=self.num_timesteps + 1 if resumed else None)
-        if not resumed and evaluation is not None:
-            self._evaluate(evaluation)
+        self._open_run(tensorboard_log, evaluation, resumed)
         interval = checkpoint_interval or max(1, gradient_steps // 10)
         rows = self._member_rows
         sizes = self.buffer.row_sizes[rows].unsqueeze(1)  # type: ignore[index]
@@ -249,6 +245,12 @@ class FleetLoops(FleetCheckpoints):
         self.start_time = time.time()
         if evaluation is not None:
             evaluation.schedule(0, total, self.n_members)
+
+    def _open_run(self, tensorboard_log: Any, evaluation: FleetEvaluation | None, resumed: bool) -> None:
+        """Open the logs (a resumed run's go on after its checkpoint's step), and evaluate a new run before any training."""
+        self.logs.open(self._tb_folders(tensorboard_log), purge_step=self.num_timesteps + 1 if resumed else None)
+        if not resumed and evaluation is not None:
+            self._evaluate(evaluation)
 
     def _after_step(self, log_interval: int, checkpoint_dir: Any, checkpoint_interval: int, bar: Any) -> None:
         if self.num_timesteps % log_interval == 0:
