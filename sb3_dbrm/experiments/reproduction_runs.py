@@ -124,7 +124,7 @@ class ReproductionRuns:
     def train_sweeps(self, names: Iterable[str]) -> None:
         """
         Run the unfinished runs of several sweeps together, on one pool of workers
-        (:func:`~sb3_dbrm.experiments.sweep.run_sweeps`), writing the record as each task ends and once more at
+        (:func:`~sb3_dbrm.experiments.runner.run_sweeps`), writing the record as each task ends and once more at
         the end; fail loudly if any failed.
 
         A sweep's minutes are then the wall clock from the start until its last task ended.
