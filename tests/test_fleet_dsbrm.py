@@ -70,7 +70,11 @@ def sb3_params(model: DSBRM) -> th.Tensor:
 
 @pytest.mark.parametrize("backprop", [True, False], ids=["by_hand", "autograd"])
 def test_updates_equal_dsbrm_train(backprop: bool) -> None:
-    """Each update of member k equals DSBRM.train() on the same weights and batch (both samples), Adam included."""
+    """
+    Each update of member k equals DSBRM.train() on the same weights and batch (both samples), Adam included: bit for
+    bit with the backward pass by hand; to the last bits with autograd's (its batched products' backward multiplies
+    in another memory layout than ``F.linear``'s backward does).
+    """
     # members 0-2 with β = 1, 3-5 with β = 0.5, each with its own reward scale
     fleet = Fleet(
         "dsbrm",
@@ -98,14 +102,16 @@ def test_updates_equal_dsbrm_train(backprop: bool) -> None:
         for k, model in enumerate(models):
             model.replay_buffer.sample = lambda *args, k=k, batch=batch, **kwargs: member_samples(batch, k)
             model.train(gradient_steps=1, batch_size=fleet.batch_size)
-        # every update: the weights, read from the fleet's own tensors, and Adam's moments (to 1e-4 of their scale)
+        # every update: the weights, read from the fleet's own tensors, and Adam's moments (autograd: to 1e-6, and the
+        # moments to 1e-4 of their scale)
         for k, model in enumerate(models):
-            th.testing.assert_close(stacked_member(fleet.q_net.stacked_parameters(), k), sb3_params(model), rtol=0, atol=1e-6)
+            atol = 0 if backprop else 1e-6
+            th.testing.assert_close(stacked_member(fleet.q_net.stacked_parameters(), k), sb3_params(model), rtol=0, atol=atol)
             states = [model.policy.optimizer.state[param] for param in model.q_net.parameters()]
             for index, key in enumerate(("exp_avg", "exp_avg_sq")):
                 mine = stacked_member([fleet.optimizer.moments(i)[index] for i in range(len(states))], k)
                 theirs = th.cat([state[key].flatten() for state in states])
-                th.testing.assert_close(mine, theirs, rtol=0, atol=1e-4 * float(theirs.abs().max()))
+                th.testing.assert_close(mine, theirs, rtol=0, atol=0 if backprop else 1e-4 * float(theirs.abs().max()))
     assert {1, 4} <= clipped and not clipped & {0, 3}, "the test must clip some members and not others, at either β"
     # the loss is DSBRM's, not DBRM's mean δ'² (the second samples differ from the first)
     batch = random_double_batch(fleet, 99)
