@@ -154,6 +154,49 @@ def batched_product_rate(layer_sizes: list[int], rows: int, k: int, repeats: int
     return k * update_flops(layer_sizes, rows) / seconds
 
 
+def kernel_floor_seconds(layer_sizes: list[int], rows: int, k: int, repeats: int = 30) -> float:
+    """
+    Seconds of one update's unavoidable kernels run back to back: the matrix products of :func:`batched_product_rate`,
+    PyTorch's tanh over every hidden activation (the fleet computes the activations with the SB3 class's own
+    ``tanh`` to give its numbers bit for bit) and one fused Adam step over the parameters.
+    """
+    shapes = list(itertools.pairwise(layer_sizes))
+    operands = []
+    for i, (n_in, n_out) in enumerate(shapes):
+        x, w, g = th.randn(k, rows, n_in), th.randn(k, n_in, n_out), th.randn(k, rows, n_out)
+        operands += [(x, w), (x.transpose(1, 2), g)] + ([(g, w.transpose(1, 2))] if i > 0 else [])
+    hidden = [th.randn(k, rows, n_out) for _, n_out in shapes[:-1]]
+    n_params = k * sum(n_in * n_out + n_out for n_in, n_out in shapes)
+    adam = [th.zeros(n_params) for _ in range(4)]
+    step = th.zeros(())
+
+    def once() -> None:
+        for a, b in operands:
+            th.bmm(a, b)
+        for h in hidden:
+            th.tanh(h)
+        th._fused_adam_(
+            *([tensor] for tensor in adam),
+            [],
+            [step],
+            amsgrad=False,
+            lr=1e-9,
+            beta1=0.9,
+            beta2=0.999,
+            weight_decay=0.0,
+            eps=1e-8,
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+    once()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        once()
+    return (time.perf_counter() - start) / repeats
+
+
 def thesis_compute() -> tuple[int, int]:
     """Agent-steps (online runs and dataset collection) and gradient steps (offline runs) of the thesis profile."""
     from sb3_dbrm.experiments.profiles import SPEC_FILES, profile_spec
@@ -173,7 +216,7 @@ def thesis_compute() -> tuple[int, int]:
     return agent_steps + sum(datasets.values()), gradient_steps
 
 
-def write_results(out: Path, rows: list[dict], sizes: list[int]) -> None:
+def write_results(out: Path, rows: list[dict]) -> None:
     """``speed.csv`` (every rate with its baseline and ratio) and ``speed.png`` (the ratio against K)."""
     import matplotlib
 
@@ -186,9 +229,9 @@ def write_results(out: Path, rows: list[dict], sizes: list[int]) -> None:
         writer.writeheader()
         writer.writerows(rows)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for mode, env in dict.fromkeys((row["mode"], row["env"]) for row in rows):
-        points = sorted((row["k"], row["ratio"]) for row in rows if (row["mode"], row["env"]) == (mode, env) and row["k"] > 0)
-        points = [(k, ratio) for k, ratio in points if k in sizes]
+    fleet = [row for row in rows if row["contender"] == "fleet_dbrm"]
+    for mode, env in dict.fromkeys((row["mode"], row["env"]) for row in fleet):
+        points = sorted((int(row["k"]), float(row["ratio"])) for row in fleet if (row["mode"], row["env"]) == (mode, env))
         ax.plot([k for k, _ in points], [ratio for _, ratio in points], marker="o", label=f"{mode}, {env}")
     ax.set_xscale("log", base=2)
     ax.set_xlabel("fleet size K (members)")
@@ -291,6 +334,12 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\n## Arithmetic rate at K={largest} ({args.envs[0]}, DBRM offline update)\n")
     print(f"update's matrix products: {reached / 1e9:.1f} GFLOP/s; the same products with torch.bmm: {limit / 1e9:.1f}")
     print(f"fraction of the batched-product rate: {reached / limit:.0%} ({cpu})")
+    floor = kernel_floor_seconds(layer_sizes, rows, largest)
+    update_seconds = largest / offline[f"fleet{largest}"]
+    print(
+        f"one update: {update_seconds * 1e3:.2f} ms; its products, tanh and Adam back to back: {floor * 1e3:.2f} ms "
+        f"({floor / update_seconds:.0%} of the update)"
+    )
 
     agent_steps, gradient_steps = thesis_compute()
     print("\n## The thesis profile's compute on this machine (one core)\n")
@@ -301,7 +350,7 @@ def main(argv: list[str] | None = None) -> None:
     k = min(32, largest)
     print(f"one SB3 model per process: {sb3_hours:.1f} core-hours; fleets of K={k}: {fleet_hours:.1f} core-hours")
     if args.out is not None:
-        write_results(args.out, records, args.sizes)
+        write_results(args.out, records)
         print(f"\nwrote {args.out / 'speed.csv'} and {args.out / 'speed.png'}")
 
 

@@ -135,3 +135,27 @@ def measure_speed(reference: float, steps: int = 300, online_reference: float | 
     finally:
         th.set_num_threads(threads)
     return Speed(rate, reference, online_rate, online_reference)
+
+
+def speed_table_lines(rows: list[dict[str, str]]) -> list[str]:
+    """
+    The markdown table of ``benchmarks/fleet.py --out``'s ``speed.csv``: the fleet's rate and its ratio to the
+    baseline measured in the same run, per mode and K (``docs/fleet.md`` holds it; ``tests/test_fleet_speed_doc.py``
+    checks that the two agree).
+
+    :param rows: the CSV's rows (``csv.DictReader``)
+    :return: the table's lines
+    """
+    fleet = [row for row in rows if row["contender"] == "fleet_dbrm"]
+    sizes = sorted({int(row["k"]) for row in fleet})
+    lines = [
+        "| mode | env | baseline (rate) | " + " | ".join(f"K={k}" for k in sizes) + " |",
+        "|---|---|---:|" + "---:|" * len(sizes),
+    ]
+    for mode, env in dict.fromkeys((row["mode"], row["env"]) for row in fleet):
+        cells = {int(row["k"]): row for row in fleet if (row["mode"], row["env"]) == (mode, env)}
+        first = next(iter(cells.values()))
+        baseline = f"{first['baseline']} ({float(first['baseline_rate']):.0f}/s)"
+        values = [f"{float(cells[k]['rate']):.0f} ({float(cells[k]['ratio']):.1f}×)" if k in cells else "" for k in sizes]
+        lines.append(f"| {mode} | {env} | {baseline} | " + " | ".join(values) + " |")
+    return lines
