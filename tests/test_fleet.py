@@ -84,27 +84,14 @@ def stacked_member(tensors: list[th.Tensor], k: int) -> th.Tensor:
     return th.cat([(t[k].T if i % 2 == 0 else t[k, 0]).flatten() for i, t in enumerate(tensors)])
 
 
-def bit_identical(algo: str) -> bool:
-    """
-    Whether a member's update is its SB3 class's bit for bit: DBRM and the p-norm (the same products in the same
-    memory layout, the same reductions, the same Adam kernel). DQN's is not: SB3's DQN computes its target
-    ``r + γ (1 - done) max Q'`` and then the Huber loss of ``Q - target``, the fleet δ in the one order of
-    ``common/residuals.py``, which rounds differently in the last bit.
-    """
-    return algo not in ("dqn", "double_dqn")
-
-
 def assert_adam_state_equal(fleet: Fleet, k: int, model: DQN) -> None:
-    """Member k's Adam moments, read from the fleet's tensors, against the SB3 model's optimizer (bit for bit where
-    :func:`bit_identical`, else to 1e-4 of their scale)."""
+    """Member k's Adam moments, read from the fleet's tensors, against the SB3 model's optimizer , bit for bit."""
     states = [model.policy.optimizer.state[param] for param in model.q_net.parameters()]
     moments = [fleet.optimizer.moments(i) for i in range(len(fleet.optimizer.params))]
     for index, key in enumerate(("exp_avg", "exp_avg_sq")):
         mine = stacked_member([moment[index] for moment in moments], k)
         theirs = th.cat([state[key].flatten() for state in states])
-        th.testing.assert_close(
-            mine, theirs, rtol=0, atol=0 if bit_identical(fleet.algo) else 1e-4 * float(theirs.abs().max())
-        )
+        th.testing.assert_close(mine, theirs, rtol=0, atol=0)
     assert all(float(state["step"]) == fleet.optimizer.step_count for state in states)
 
 
@@ -119,10 +106,7 @@ def test_initialization_is_sb3s(case: str) -> None:
 
 @pytest.mark.parametrize("case", PLAIN_CASES)
 def test_updates_equal_sb3_train(case: str) -> None:
-    """
-    Each of 100 updates of member k equals its SB3 class's train() on the same weights and batch, Adam included: bit
-    for bit for DBRM and the p-norms, to the last bits for DQN (:func:`bit_identical`).
-    """
+    """Each of 100 updates of member k equals its SB3 class's train() on the same weights and batch, Adam too, bit for bit."""
     # a norm between the members' gradient norms on these batches: some members clip, others not
     max_grad_norm = 0.4 if CASES[case]["algo"] in ("dqn", "double_dqn") or case == "dbrm_huber" else 1.0
     fleet = make_fleet(case, seeds=[0] if "vary" in CASES[case] else [0, 1, 2], max_grad_norm=max_grad_norm)
@@ -150,8 +134,7 @@ def test_updates_equal_sb3_train(case: str) -> None:
             model.train(gradient_steps=1, batch_size=fleet.batch_size)
         # every update: the weights (read from the fleet's own tensors) and Adam's state
         for k, model in enumerate(models):
-            atol = 0 if bit_identical(fleet.algo) else 1e-6
-            th.testing.assert_close(stacked_member(params, k), sb3_params(model), rtol=0, atol=atol)
+            th.testing.assert_close(stacked_member(params, k), sb3_params(model), rtol=0, atol=0)
             assert_adam_state_equal(fleet, k, model)
     assert 0 < len(clipped) < fleet.n_members, "the test must clip some members and not others"
 

@@ -8,7 +8,6 @@ import pytest
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import configure
-from test_fleet import bit_identical
 
 from sb3_dbrm.fleet import Fleet
 
@@ -34,7 +33,7 @@ def test_exported_member_continues_training_as_the_fleet_does(case: str) -> None
     """
     Export after 200 fleet updates, then 40 more updates in the SB3 class (its own buffer, its own Adam) and in the
     fleet on the same sampled transitions: weights and Adam's moments and step agree after every one of them, bit for
-    bit (DQN: to its last bits).
+    bit.
     """
     algo, settings, k = EXPORT_CASES[case]
     fleet = Fleet(algo, "CartPole-v1", seeds=[0, 1], device="cpu", learning_starts=100, **settings)
@@ -57,16 +56,13 @@ def test_exported_member_continues_training_as_the_fleet_does(case: str) -> None
             member = (lambda t: t[k].T) if i % 2 == 0 else (lambda t: t[k, 0])
             exp_avg, exp_avg_sq = fleet.optimizer.moments(i)
             state = optimizer.state[param]
-            # bit for bit for DBRM and the p-norm; DQN's δ rounds differently in its last bit (test_fleet.bit_identical):
-            # 1e-6 on its weights, its moments to 1e-4 of their largest entry (a moment paired with another weight's
-            # would be off by the order of that largest entry)
-            exact = bit_identical(algo)
-            th.testing.assert_close(param, member(fleet.q_net.stacked_parameters()[i]), rtol=0, atol=0 if exact else 1e-6)
+            # bit for bit: the weights, and the moments (a moment paired with another weight's would differ by the order
+            # of its largest entry)
+            th.testing.assert_close(param, member(fleet.q_net.stacked_parameters()[i]), rtol=0, atol=0)
             for key, moment in (("exp_avg", exp_avg), ("exp_avg_sq", exp_avg_sq)):
                 reference = member(moment)
-                scale = float(reference.abs().max())
-                assert scale > 0
-                th.testing.assert_close(state[key], reference, rtol=0, atol=0 if exact else 1e-4 * scale)
+                assert float(reference.abs().max()) > 0
+                th.testing.assert_close(state[key], reference, rtol=0, atol=0)
             assert float(state["step"]) == fleet.optimizer.step_count == 201 + update
     params = list(model.q_net.parameters())
     moved = max(float((param.detach() - first).abs().max()) for param, first in zip(params, start, strict=True))

@@ -118,7 +118,11 @@ class FleetUpdate(FleetSettings):
                 next_max = target_next.max(dim=2, keepdim=True).values
         current_q = q_values.gather(2, batch.actions)
         bootstrap = (1 - batch.dones) * self.gamma
-        delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
+        if two_sided:
+            delta = (current_q - batch.rewards - bootstrap * next_max).view(k, b)
+        else:
+            # Q-learning's δ in the order SB3's DQN computes it, Q - (r + γ (1 - done) max Q'): the same bits
+            delta = (current_q - (batch.rewards + bootstrap * next_max)).view(k, b)
         if double_batch is not None:
             second_max, second_argmax = q_all[:, 2 * b :].max(dim=2, keepdim=True)
             second_bootstrap = (1 - double_batch.second_dones) * self.gamma
