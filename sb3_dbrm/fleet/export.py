@@ -12,11 +12,11 @@ import torch as th
 from stable_baselines3 import DQN
 
 from sb3_dbrm.common.buffers import DoubleSampleReplayBuffer
-from sb3_dbrm.fleet.loops import FleetLoops
+from sb3_dbrm.fleet.restore import FleetRestore
 from sb3_dbrm.fleet.settings import Q_LEARNING, make_member_env
 
 
-class FleetExport(FleetLoops):
+class FleetExport(FleetRestore):
     """Each member as an ordinary model of its SB3 class."""
 
     def member(self, k: int) -> DQN:

@@ -37,6 +37,7 @@ class FleetCheckpoints(FleetUpdate):
             "names": self.names,
             "variants": self.variant_kwargs,
             **({"max_episode_steps": self.max_episode_steps} if self.max_episode_steps is not None else {}),
+            **({"best_checkpoint_freq": self.best_checkpoint_freq} if self.best_checkpoint_freq is not None else {}),
         }
         return hashlib.sha256(json.dumps(described, sort_keys=True, default=repr).encode()).hexdigest()[:16]
 
@@ -72,6 +73,8 @@ class FleetCheckpoints(FleetUpdate):
             "second_noise": None if self._second_noise is None else self._second_noise.get_state(),
             "seconds": seconds,
         }
+        if self.best_checkpoints is not None:
+            state["best_checkpoints"] = self.best_checkpoints.state_dict()
         if self.mode == "online":
             state["env"] = self.env.get_state()
             state["episode"] = (self._observations, self._episode_returns, self._episode_lengths)
@@ -121,6 +124,8 @@ class FleetCheckpoints(FleetUpdate):
         self.logs.load_state_dict(state["logs"])
         self._train_stats, self._train_stats_count, self._dqn_residual, self._dqn_residual_count = state["train_stats"]
         self.terminations = state["terminations"]
+        if self.best_checkpoints is not None:  # the fingerprint says the checkpoint has them
+            self.best_checkpoints.load_state_dict(state["best_checkpoints"])
         self.seconds_before = float(state.get("seconds", 0.0))  # 0 in a checkpoint written before it was kept
         if evaluation is not None:
             evaluation.eval_timesteps = list(state["evaluation"]["eval_timesteps"])

@@ -17,13 +17,14 @@ from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule, get_device
 from stable_baselines3.dqn.policies import QNetwork
 
-from sb3_dbrm.common.heads import QHeadNetwork, QHeadPolicy
+from sb3_dbrm.common.heads import NETWORK_OPTIONS, QHeadNetwork, QHeadPolicy
 from sb3_dbrm.common.thesis import THESIS_DQN_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.dbrm import DBRM
 from sb3_dbrm.double_dqn import DoubleDQN
 from sb3_dbrm.dsbrm import DSBRM
 from sb3_dbrm.fleet.backprop import StackedBackprop, huber_loss_and_grad, squared_loss_and_grad
 from sb3_dbrm.fleet.backprop import supports as supports_backprop
+from sb3_dbrm.fleet.best_checkpoint import MemberBestCheckpoints
 from sb3_dbrm.fleet.buffers import FleetReplayBuffer, MemberStreams
 from sb3_dbrm.fleet.envs import ActionNoise, BatchedFleetEnv, make_fleet_env
 from sb3_dbrm.fleet.evaluation import FleetEvaluation
@@ -41,8 +42,9 @@ ALGORITHMS: dict[str, type[DQN]] = {
 }
 # the algorithms with a target network (Huber loss, target synced every target_update_interval steps)
 Q_LEARNING = ("dqn", "double_dqn")
-# policy_kwargs of the Q-head (sb3_dbrm.common.heads): SB3's DQN takes them through QHeadPolicy
-HEAD_KWARGS = ("dueling", "head_net_arch", "head_activation_fn", "head_init")
+# policy_kwargs of the Q-head and the trunk's initialization (sb3_dbrm.common.heads): SB3's DQN takes them through
+# QHeadPolicy
+HEAD_KWARGS = NETWORK_OPTIONS
 # the only hyperparameters that may differ between members; everything else is shared
 VARY_KEYS = ("noise_level", "p", "residual_weight", "learning_rate")
 SUPPORTED_HYPERPARAMS = (
@@ -111,6 +113,7 @@ class FleetSettings:
         device: th.device | str = "auto",
         max_episode_steps: int | None = None,
         backprop: bool = True,
+        best_checkpoint_freq: int | None = None,
         **hyperparams: Any,
     ) -> None:
         self._made_at = time.perf_counter()
@@ -121,6 +124,10 @@ class FleetSettings:
         if max_episode_steps is not None and (not integer or max_episode_steps < 1):
             raise ValueError(f"`max_episode_steps` must be a positive integer or None (got {max_episode_steps!r})")
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        integer = isinstance(best_checkpoint_freq, (int, np.integer)) and not isinstance(best_checkpoint_freq, bool)
+        if best_checkpoint_freq is not None and (not integer or best_checkpoint_freq < 1):
+            raise ValueError(f"`best_checkpoint_freq` must be a positive integer or None (got {best_checkpoint_freq!r})")
+        self.best_checkpoint_freq = None if best_checkpoint_freq is None else int(best_checkpoint_freq)
         if algo not in ALGORITHMS:
             raise ValueError(f"`algo` must be one of {tuple(ALGORITHMS)} (got {algo!r})")
         if not isinstance(env, str):
@@ -294,6 +301,11 @@ class FleetSettings:
             self.q_target.requires_grad_(False)
             self.q_target.copy_from(self.q_net)
         self._parameters = self.q_net.stacked_parameters()
+        self.best_checkpoints: MemberBestCheckpoints | None = None
+        if self.best_checkpoint_freq is not None:
+            self.best_checkpoints = MemberBestCheckpoints(
+                self.q_net, self.q_target, self.best_checkpoint_freq, self.learning_starts
+            )
         # the gradient by hand where the architecture allows (the same numbers as autograd, with less overhead)
         self._backprop = StackedBackprop(self.q_net) if self.backprop and supports_backprop(self.q_net) else None
         self._grad_q: th.Tensor | None = None

@@ -77,6 +77,7 @@ def collect_dataset(
     seed: int | None = None,
     path: str | os.PathLike | None = None,
     metadata: dict[str, Any] | None = None,
+    callback: BaseCallback | None = None,
 ) -> TransitionDataset:
     """
     Run an agent in its environment for ``n_steps`` steps and keep every transition.
@@ -98,6 +99,8 @@ def collect_dataset(
         the model's exploration follows its own seed)
     :param path: if given, the dataset is also saved there (``.npz``, atomically)
     :param metadata: extra entries for the dataset's metadata (JSON-serializable)
+    :param callback: with ``learn=True``, a callback of the learning (after the recording one), e.g.
+        :class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`
     :return: the dataset; its metadata records how it was made
     """
     env = model.get_env()
@@ -132,7 +135,8 @@ def collect_dataset(
             "final_eps": getattr(model, "exploration_final_eps", None),
             "fraction": getattr(model, "exploration_fraction", None),
         }
-        model.learn(n_steps, callback=_RecordTransitions(transitions))
+        recording: BaseCallback = _RecordTransitions(transitions)
+        model.learn(n_steps, callback=recording if callback is None else [recording, callback])
     else:
         settings["random_action_prob"] = random_action_prob
         _act(model, env, transitions, random_action_prob, seed)
