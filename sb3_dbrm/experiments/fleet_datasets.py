@@ -64,6 +64,7 @@ KNOWN_FIELDS = {
     "noise_level",
     "seed",
     "max_episode_steps",
+    "best_checkpoint_freq",
 }
 # checkpoints per collection phase: a killed collection loses at most a tenth of its work
 CHECKPOINTS_PER_PHASE = 10
@@ -241,6 +242,7 @@ def _collect_fleet(
         names=[dataset.dataset_id for dataset in group.datasets],
         device="cpu",
         max_episode_steps=getattr(first, "max_episode_steps", None),
+        best_checkpoint_freq=first.best_checkpoint_freq,
         **kwargs,
     )
     tensorboard_log = [folder / "tb" for folder in folders]

@@ -100,6 +100,7 @@ def _shared_key(run: RunConfig) -> str:
         "env": run.env_id,
         "n_timesteps": run.n_timesteps,
         "max_episode_steps": run.max_episode_steps,
+        "best_checkpoint_freq": run.best_checkpoint_freq,
         "hyperparams": hyperparams,
         "eval": (run.n_evals, run.eval_episodes, run.eval_epsilon, run.eval_max_episode_steps, run.eval_replace_time_limit),
     }
@@ -231,6 +232,7 @@ def _train_fleet(
         names=[run.run_id for run in group.runs],
         device="cpu",
         max_episode_steps=first.max_episode_steps,
+        best_checkpoint_freq=first.best_checkpoint_freq if first.mode == "online" else None,
         **kwargs,
     )
     evaluation = FleetEvaluation(

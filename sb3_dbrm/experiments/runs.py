@@ -25,7 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dbrm import DSBRM
-from sb3_dbrm.callbacks import BellmanResidualCallback, TerminationCounter, ThesisEvalCallback
+from sb3_dbrm.callbacks import BellmanResidualCallback, RestoreBestCheckpoint, TerminationCounter, ThesisEvalCallback
 from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.common.heads import QHeadPolicy
 from sb3_dbrm.common.thesis import thesis_settings
@@ -236,7 +236,10 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
         log_path=folder / "evaluations.npz",
     )
     callbacks: list[BaseCallback] = [evaluation]
-    if run.algo == "dqn":
+    if run.best_checkpoint_freq is not None and run.mode == "online":
+        # first: callbacks end in their order, so the last evaluation sees the restored policy
+        callbacks.insert(0, RestoreBestCheckpoint(run.best_checkpoint_freq))
+    if run.algo in ("dqn", "double_dqn"):
         callbacks.append(BellmanResidualCallback())  # train/bellman_residual, as DBRM logs it
     diagnostics: dict[str, float] = {}
     terminations: list[int] | None = None  # online runs only
@@ -268,10 +271,14 @@ def _train(run: RunConfig, root: str, folder: Path) -> dict[str, Any]:
 def _collect(dataset: DatasetConfig, folder: Path) -> dict[str, Any]:
     model = build_model(dataset.algo, dataset.hyperparams, dataset.env_id, dataset.noise_level, dataset.seed, folder / "tb")
     metadata = {"noise_level": dataset.noise_level, "dataset_config": dataset.to_dict()}
+    freq = dataset.best_checkpoint_freq
+    restore = None if freq is None else RestoreBestCheckpoint(freq)
     if dataset.policy == "learning":
-        transitions = collect_dataset(model, dataset.n_steps, learn=True, seed=dataset.seed, metadata=metadata)
+        transitions = collect_dataset(
+            model, dataset.n_steps, learn=True, seed=dataset.seed, metadata=metadata, callback=restore
+        )
     else:
-        model.learn(dataset.train_timesteps)
+        model.learn(dataset.train_timesteps, callback=restore)
         transitions = collect_dataset(
             model, dataset.n_steps, random_action_prob=dataset.random_action_prob, seed=dataset.seed, metadata=metadata
         )

@@ -28,7 +28,7 @@ from torch import nn
 
 from sb3_dbrm import DBRM, DSBRM, DoubleDQN, PNormDBRM  # importing sb3_dbrm registers its environments
 from sb3_dbrm.common.checks import check_dqn_params
-from sb3_dbrm.common.heads import HEAD_INITS
+from sb3_dbrm.common.heads import HEAD_INITS, NETWORK_OPTIONS, TRUNK_INITS
 
 ALGORITHMS: dict[str, type[DQN]] = {
     "dqn": DQN,
@@ -39,7 +39,7 @@ ALGORITHMS: dict[str, type[DQN]] = {
 }
 # policy_kwargs of the Q-head (sb3_dbrm.common.heads): SB3's DQN takes them through QHeadPolicy, which the SB3
 # engine then builds; the other algorithms' MlpPolicy takes them itself
-HEAD_KWARGS = ("dueling", "head_net_arch", "head_activation_fn", "head_init")
+HEAD_KWARGS = NETWORK_OPTIONS
 MODES = ("online", "offline")
 DATASET_POLICIES = ("learning", "trained")
 GRID_KEYS = ("algo", "env", "noise_level", "seed")
@@ -55,6 +55,9 @@ TOP_LEVEL_DEFAULTS: dict[str, Any] = {
     "eval_max_episode_steps": 1_000,
     "eval_replace_time_limit": False,
     "max_episode_steps": None,  # the training episodes' time limit; default: the env's registered one
+    # restore the best checkpoint at the end of training, checked every this many steps (Baselines deepq's
+    # checkpoint_freq); default: no restore
+    "best_checkpoint_freq": None,
     "grid": None,  # required
     "hyperparams": {},
     "dataset": None,  # required in offline mode
@@ -66,6 +69,7 @@ DATASET_DEFAULTS: dict[str, Any] = {
     "train_timesteps": 0,
     "random_action_prob": 0.0,
     "hyperparams": None,  # default: the spec's hyperparams for the dataset's algo
+    "best_checkpoint_freq": None,  # the collector's restore at the end of its learning (as the runs')
 }
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -108,6 +112,8 @@ class DatasetConfig:
     :param env_id: environment id
     :param noise_level: probability that the environment ignores the action (0: deterministic)
     :param seed: seed of the collection
+    :param best_checkpoint_freq: the collector restores its best checkpoint when its learning ends, checked every
+        this many steps (:class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`); ``None``: no restore
     """
 
     algo: str
@@ -119,15 +125,20 @@ class DatasetConfig:
     env_id: str
     noise_level: float
     seed: int
+    best_checkpoint_freq: int | None = None
 
     @property
     def dataset_id(self) -> str:
         """Folder name: readable (env, noise, seed) and a hash of the whole configuration."""
-        return _safe(f"{self.env_id}_noise{self.noise_level!r}_seed{self.seed}_{config_hash(asdict(self))}")
+        return _safe(f"{self.env_id}_noise{self.noise_level!r}_seed{self.seed}_{config_hash(self.to_dict())}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The configuration as a JSON-serializable dict."""
-        return asdict(self)
+        """The configuration as a JSON-serializable dict (``best_checkpoint_freq`` only when set)."""
+        config = asdict(self)
+        # datasets made before the key existed keep their ids and config.json
+        if config["best_checkpoint_freq"] is None:
+            del config["best_checkpoint_freq"]
+        return config
 
 
 @dataclass(frozen=True)
@@ -152,6 +163,9 @@ class RunConfig:
     :param eval_max_episode_steps: cap on evaluation episodes
     :param eval_replace_time_limit: make the cap the evaluation env's only time limit
     :param dataset: the dataset of an offline run
+    :param best_checkpoint_freq: an online run restores its best checkpoint at the end of training, checked every
+        this many steps (:class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`, before the last evaluation); ``None``:
+        no restore
     """
 
     sweep: str
@@ -170,6 +184,7 @@ class RunConfig:
     eval_max_episode_steps: int | None = 1_000
     eval_replace_time_limit: bool = False
     dataset: DatasetConfig | None = None
+    best_checkpoint_freq: int | None = None
 
     @property
     def run_id(self) -> str:
@@ -184,11 +199,14 @@ class RunConfig:
         return _safe("_".join(parts))
 
     def to_dict(self) -> dict[str, Any]:
-        """The configuration as a JSON-serializable dict (``max_episode_steps`` only when set)."""
+        """The configuration as a JSON-serializable dict (``max_episode_steps`` and ``best_checkpoint_freq`` only when set)."""
         config = asdict(self)
-        # the config.json of runs made before the key existed, which the runner compares, has no such entry
-        if config["max_episode_steps"] is None:
-            del config["max_episode_steps"]
+        # the config.json of runs made before the keys existed, which the runner compares, has no such entries
+        for key in ("max_episode_steps", "best_checkpoint_freq"):
+            if config[key] is None:
+                del config[key]
+        if self.dataset is not None:
+            config["dataset"] = self.dataset.to_dict()
         return config
 
 
@@ -321,6 +339,9 @@ def _check_policy_kwargs(algo: str, hyperparams: dict[str, Any], key: str) -> No
     if "head_init" in value and value["head_init"] not in HEAD_INITS:
         allowed = ", ".join(HEAD_INITS)
         raise SpecError(f"{key}.head_init: unknown initialization {value['head_init']!r}; allowed values: {allowed}")
+    if "trunk_init" in value and value["trunk_init"] not in TRUNK_INITS:
+        allowed = ", ".join(TRUNK_INITS)
+        raise SpecError(f"{key}.trunk_init: unknown initialization {value['trunk_init']!r}; allowed values: {allowed}")
     head = [name for name in HEAD_KWARGS if name in value]
     if algo == "dqn" and head and hyperparams.get("policy", "MlpPolicy") != "MlpPolicy":
         raise SpecError(
@@ -462,6 +483,14 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
         _positive_int(max_steps, "max_episode_steps")
         if mode == "offline":
             raise SpecError("max_episode_steps: only for mode: online (offline runs train on a dataset, not in episodes)")
+    best_freq = spec["best_checkpoint_freq"]
+    if best_freq is not None:
+        _positive_int(best_freq, "best_checkpoint_freq")
+        if mode == "offline":
+            raise SpecError(
+                "best_checkpoint_freq: only for mode: online (it follows the training episodes' returns; a dataset's"
+                " collector takes dataset.best_checkpoint_freq)"
+            )
 
     # The grid
     if spec["grid"] is None:
@@ -554,6 +583,7 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
                 eval_max_episode_steps=eval_max_steps,
                 eval_replace_time_limit=replace_time_limit,
                 dataset=dataset,
+                best_checkpoint_freq=best_freq,
             )
         )
     run_ids = [run.run_id for run in runs]
@@ -586,6 +616,8 @@ def _parse_dataset(section: Any, mode: str, hyperparams: dict[str, dict[str, Any
     _positive_int(settings["n_steps"], "dataset.n_steps")
     _positive_int(settings["train_timesteps"], "dataset.train_timesteps", minimum=0)
     _probability(settings["random_action_prob"], "dataset.random_action_prob")
+    if settings["best_checkpoint_freq"] is not None:
+        _positive_int(settings["best_checkpoint_freq"], "dataset.best_checkpoint_freq")
     if settings["policy"] == "learning" and (settings["train_timesteps"] or settings["random_action_prob"]):
         raise SpecError(
             "dataset: train_timesteps and random_action_prob are for policy: trained "
