@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_dbrm.experiments.profiles import NEEDS, PROFILES, profile_spec
+from sb3_dbrm.experiments.profiles import DEEPQ_PROFILES, NEEDS, PROFILES, profile_spec
 from sb3_dbrm.experiments.reproduce import main, setting_changes
 from sb3_dbrm.experiments.spec import parse_spec
 from sb3_dbrm.reports import thesis
@@ -136,8 +136,9 @@ FACTOR_SWEEPS = NEEDS["factors"][1:]  # factors, timeouts, time_limit, explorati
 @pytest.mark.parametrize("profile", list(PROFILES))
 def test_every_profile_builds_valid_specs(experiment, profile):
     spec = profile_spec(experiment, profile)
-    seeds = {"thesis": set(range(10)), "quick": {0, 1, 2}, "smoke": {0, 1}}[profile]
-    if experiment in FACTOR_SWEEPS and profile == "quick":
+    sizes = DEEPQ_PROFILES.get(profile, profile)  # a deepq profile has the sizes of the thesis's, quick or smoke
+    seeds = {"thesis": set(range(10)), "quick": {0, 1, 2}, "smoke": {0, 1}}[sizes]
+    if experiment in FACTOR_SWEEPS and sizes == "quick":
         seeds = {0, 1}
     assert {run.seed for run in spec.runs} == seeds
     # one run per point of the grid, each seed with the same runs
@@ -504,3 +505,44 @@ def test_the_pnorm_section_tells_seeds_failing_at_every_p_from_those_failing_at_
     assert "| seed | p = 2 | p = 6 | p = 10 |" in table
     assert "| 2 | -450.0 (-52.0 / -60.0) | -120.0 (-56.0 / -60.0) | -120.0 (-60.0 / -60.0) |" in table
     assert f"Below -400 at every p: seeds 0, 1; at some p only: seeds 2 (p = 2) ({SEEDS} seeds)." in table
+
+
+def test_the_q_learning_arm_is_double_dqn_where_the_runs_have_it(tmp_path):
+    # the deepq profile's Q-learning arm: the same numbers give the same verdicts, the evidence names Double DQN
+    double = {(env, "double_dqn" if algo == "dqn" else algo): value for (env, algo), value in FINAL.items()}
+    residual = {"double_dqn": RESIDUAL["dqn"], "dbrm": RESIDUAL["dbrm"]}
+    dqn, double_dqn = (thesis.onpolicy_section(_grid(*args), tmp_path) for args in ((FINAL, RESIDUAL), (double, residual)))
+    assert _verdicts(double_dqn) == _verdicts(dqn)
+    assert all("Double DQN" in claim.evidence for claim in double_dqn.claims)
+    assert not any("Double DQN" in claim.evidence for claim in dqn.claims)
+
+
+def test_factor_study_under_deepq_judges_each_factor_against_the_deepq_settings(tmp_path):
+    from sb3_dbrm.experiments.deepq_profile import BASE_LABEL, FACTOR_LABELS
+    from sb3_dbrm.reports.factors import factors_section
+
+    # the thesis study's numbers, with deepq's Q-learning arm (Double DQN) everywhere
+    study = {(sweep, "double_dqn" if algo == "dqn" else algo): value for (sweep, algo), value in STUDY.items()}
+    onpolicy, factors = _factor_study(study)
+    section = factors_section(onpolicy, factors, tmp_path, base=BASE_LABEL, labels=FACTOR_LABELS)
+    verdicts = {claim.claim.split(") ", 1)[1].removesuffix(" on MountainCar-v0"): claim.verdict for claim in section.claims}
+    assert verdicts == {
+        "H1 (time limit) brings DBRM level with Double DQN under the same factor": REPRODUCED,
+        "H1 (time limit) improves DBRM over the deepq settings": REPRODUCED,
+        "H1 (time limit) improves Double DQN over the deepq settings": INCONCLUSIVE,
+        "H3 (no deepq head) brings DBRM level with Double DQN under the same factor": NOT_REPRODUCED,
+        "H3 (no deepq head) improves DBRM over the deepq settings": REPRODUCED,
+        "H3 (no deepq head) improves Double DQN over the deepq settings": REPRODUCED,
+        "β = 0 (semi-gradient) brings DBRM level with Double DQN at the deepq settings": REPRODUCED,
+        "β = 0 (semi-gradient) improves DBRM over the deepq settings": REPRODUCED,
+        "β = 0.5 brings DBRM level with Double DQN at the deepq settings": NOT_REPRODUCED,
+        "β = 0.5 improves DBRM over the deepq settings": INCONCLUSIVE,
+        "timeouts bootstrapped brings DBRM level with Double DQN at the deepq settings": NOT_REPRODUCED,
+        "timeouts bootstrapped improves DBRM over the deepq settings": NOT_REPRODUCED,
+    }
+    rows = _env_table(section.markdown, "MountainCar-v0")
+    assert [tuple(cell.strip() for cell in row.split("|")[1:3]) for row in rows][:2] == [
+        ("deepq settings", "DBRM"),
+        ("deepq settings", "Double DQN"),
+    ]
+    assert "The deepq settings are the on-policy experiment's runs" in section.markdown

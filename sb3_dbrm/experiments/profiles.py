@@ -1,5 +1,7 @@
 """
-The thesis's experiments as sweeps: the shipped specs, resized by a profile (``thesis``, ``quick``, ``smoke``).
+The thesis's experiments as sweeps: the shipped specs, resized by a profile (``thesis``, ``quick``, ``smoke``), with the
+thesis's stated settings or, in the ``deepq`` profiles (``deepq``, ``deepq_quick``, ``deepq_smoke``: the same sizes),
+OpenAI Baselines deepq's (:mod:`sb3_dbrm.experiments.deepq_profile`).
 """
 
 import inspect
@@ -12,6 +14,7 @@ from typing import Any, cast
 import yaml
 
 from sb3_dbrm.common.thesis import thesis_settings
+from sb3_dbrm.experiments.deepq_profile import deepq_spec
 from sb3_dbrm.experiments.spec import ALGORITHMS, DatasetConfig, RunConfig, SweepSpec, parse_spec
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
@@ -115,6 +118,21 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+# the deepq profiles: the sizes of the thesis's, quick and smoke, each run with deepq's settings
+DEEPQ_PROFILES = {"deepq": "thesis", "deepq_quick": "quick", "deepq_smoke": "smoke"}
+PROFILES.update({name: PROFILES[sizes] for name, sizes in DEEPQ_PROFILES.items()})
+
+
+def profile_settings(profile: str) -> str:
+    """
+    The settings a profile's runs have: ``"thesis"`` (the thesis's stated ones, as the specs ship) or ``"deepq"``.
+
+    :param profile: a key of :data:`PROFILES`
+    :return: ``"thesis"`` or ``"deepq"``
+    """
+    return "deepq" if profile in DEEPQ_PROFILES else "thesis"
+
+
 def shipped_spec(experiment: str) -> dict[str, Any]:
     """The shipped spec of an experiment, as a mapping."""
     text = (resources.files("sb3_dbrm.experiments") / "specs" / SPEC_FILES[experiment]).read_text()
@@ -126,7 +144,7 @@ def profile_spec(experiment: str, profile: str) -> SweepSpec:
     The experiment's spec resized by the profile.
 
     :param experiment: one of the sweep experiments (``onpolicy``, ``noise``, ``offline``, ``pnorm``)
-    :param profile: ``quick``, ``thesis`` or ``smoke``
+    :param profile: a key of :data:`PROFILES` (its sizes, then, for a deepq profile, deepq's settings)
     :return: the parsed spec
     """
     raw = json.loads(json.dumps(shipped_spec(experiment)))  # a deep copy that also undoes YAML's shared anchors
@@ -138,6 +156,8 @@ def profile_spec(experiment: str, profile: str) -> SweepSpec:
                 node[key] = {}
             node = node[key]
         node[last] = value
+    if profile_settings(profile) == "deepq":
+        raw = deepq_spec(raw, experiment)
     return parse_spec(raw)
 
 

@@ -40,6 +40,7 @@ from sb3_dbrm.experiments.profiles import (
     experiment_sweeps,
     hyperparameter,
     only_envs,
+    profile_settings,
     profile_spec,
 )
 from sb3_dbrm.experiments.record import KEY, Record, same_evaluations, write_record
@@ -553,6 +554,10 @@ class Reproduction:
             gamma = hyperparameter(self.specs["factors"].runs[0], "gamma")
             base = self.specs["onpolicy"]
             changes = {self.specs[name].name: setting_changes(base, self.specs[name]) for name in NEEDS["factors"][1:]}
+            if profile_settings(self.profile) == "deepq":
+                from sb3_dbrm.experiments.deepq_profile import BASE_LABEL, FACTOR_LABELS
+
+                return factors_section(onpolicy, factors, self.out, gamma, changes, BASE_LABEL, FACTOR_LABELS)
             return factors_section(onpolicy, factors, self.out, gamma, changes)
         assert experiment == "chain"
         start = time.perf_counter()
@@ -717,6 +722,15 @@ def reproduce(
         f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}{flags}`"
         f" in {total / 60:.1f} minutes ({os.cpu_count()} CPUs)."
         + (f" Not in this report: {', '.join(others)}." if others else ""),
+        *(
+            [
+                "Settings: OpenAI Baselines `deepq.learn`'s, the thesis's stated settings with deepq's other defaults"
+                " (`docs/deepq.md`);",
+                "the Q-learning arm is Double DQN, and every online run restores its best checkpoint at the end.",
+            ]
+            if profile_settings(profile) == "deepq"
+            else []
+        ),
         f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({steps_text(N_RESAMPLES)} resamples,"
         " scipy.stats.bootstrap)" + (";" if job.specs else "."),
         *settings_text(job.specs.values()).splitlines(),

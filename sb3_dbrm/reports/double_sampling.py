@@ -21,9 +21,10 @@ import pandas as pd
 
 from sb3_dbrm.reports.claims import INCONCLUSIVE, Verdict, all_of, greater, not_worse
 from sb3_dbrm.reports.figures import curve_with_ci
+from sb3_dbrm.reports.sections import Q_LEARNING_ARMS, q_learning_arm
 from sb3_dbrm.reports.stats import mean_ci
 
-ALGOS = {"dqn": "DQN", "dbrm": "DBRM", "dsbrm": "DSBRM"}
+ALGOS = {**Q_LEARNING_ARMS, "dbrm": "DBRM", "dsbrm": "DSBRM"}
 FIGURE = "noise_double_sampling.png"
 
 
@@ -95,12 +96,13 @@ def double_sampling_claims(frame: pd.DataFrame, margins: dict[str, float], break
     finals = _finals(frame)
     levels = sorted(finals["noise_level"].unique())
     low, high = levels[0], levels[-1]
+    q, q_name = q_learning_arm(frame)
     claims = []
     for claim, (a, b), judge in (
         (
             "DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
-            ("dsbrm", "dqn"),
-            lambda env, x, y: not_worse(env, -x, -y, margins[env], ("minus DSBRM's drop", "minus DQN's drop")),
+            ("dsbrm", q),
+            lambda env, x, y: not_worse(env, -x, -y, margins[env], ("minus DSBRM's drop", f"minus {q_name}'s drop")),
         ),
         (
             "(ours) DBRM degrades with noise faster than DSBRM",

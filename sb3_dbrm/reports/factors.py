@@ -43,22 +43,22 @@ ALGORITHM_NAMES = {"dqn": "DQN", "double_dqn": "Double DQN", "dbrm": "DBRM"}
 DBRM = "DBRM"
 
 
-def _factor(row: pd.Series) -> str:
+def _factor(row: pd.Series, base: str = THESIS_SETTINGS, labels: dict[str, str] = FACTOR_SWEEPS) -> str:
     sweep = row.get("sweep")
     if sweep == "factors_residual_weight":
         weight = row.get("residual_weight", np.nan)
         if pd.isna(weight) or weight == 1.0:
-            return THESIS_SETTINGS
+            return base
         return "β = 0 (semi-gradient)" if weight == 0.0 else f"β = {weight:g}"
-    return FACTOR_SWEEPS.get(sweep, THESIS_SETTINGS)
+    return labels.get(sweep, base)
 
 
-def _order(frame: pd.DataFrame) -> list[str]:
-    """The factors in ``frame``: the thesis settings, H1 to H3, β ascending, then the others by name."""
-    hypotheses = [FACTOR_SWEEPS[name] for name in HYPOTHESES]
+def _order(frame: pd.DataFrame, base: str = THESIS_SETTINGS, labels: dict[str, str] = FACTOR_SWEEPS) -> list[str]:
+    """The factors in ``frame``: the base settings, H1 to H3, β ascending, then the others by name."""
+    hypotheses = [labels[name] for name in HYPOTHESES]
 
     def rank(factor: str) -> tuple[int, float, str]:
-        if factor == THESIS_SETTINGS:
+        if factor == base:
             return (0, 0.0, factor)
         if factor in hypotheses:
             return (1, hypotheses.index(factor), factor)
@@ -69,23 +69,31 @@ def _order(frame: pd.DataFrame) -> list[str]:
     return sorted(frame["factor"].unique(), key=rank)
 
 
-def factor_frame(onpolicy: pd.DataFrame, factors: list[pd.DataFrame]) -> pd.DataFrame:
+def factor_frame(
+    onpolicy: pd.DataFrame,
+    factors: list[pd.DataFrame],
+    base: str = THESIS_SETTINGS,
+    labels: dict[str, str] = FACTOR_SWEEPS,
+) -> pd.DataFrame:
     """
     The on-policy runs of the factor sweeps' envs and seeds, and the factor runs, with the columns ``factor`` (what
-    was changed: ``thesis settings``, ``H1 (time limit)``, ...; ordered), ``algorithm`` (DQN, Double DQN, DBRM) and
-    ``variant`` (both: the figure's lines).
+    was changed: ``thesis settings``, ``H1 (time limit)``, ...; ordered, the base settings first), ``algorithm``
+    (DQN, Double DQN, DBRM) and ``variant`` (both: the figure's lines).
 
     :param onpolicy: tidy results of the on-policy sweep
     :param factors: tidy results of the factor sweeps
+    :param base: the name of the on-policy runs' settings, which the factor sweeps change (the thesis's, or deepq's)
+    :param labels: the factor of each factor sweep (by its spec's name)
     :return: one frame
     """
     runs = pd.concat(factors, ignore_index=True)
     same = onpolicy["env"].isin(runs["env"].unique()) & onpolicy["seed"].isin(runs["seed"].unique())
     frame = pd.concat([onpolicy[same], runs], ignore_index=True)
-    frame = frame.assign(factor=frame.apply(_factor, axis=1), algorithm=frame["algo"].map(ALGORITHM_NAMES))
+    factor = frame.apply(_factor, axis=1, base=base, labels=labels)
+    frame = frame.assign(factor=factor, algorithm=frame["algo"].map(ALGORITHM_NAMES))
     frame["algorithm"] = frame["algorithm"].fillna(frame["algo"])
     frame["variant"] = frame["algorithm"] + ", " + frame["factor"]
-    frame["factor"] = pd.Categorical(frame["factor"], categories=_order(frame), ordered=True)
+    frame["factor"] = pd.Categorical(frame["factor"], categories=_order(frame, base, labels), ordered=True)
     return frame
 
 
@@ -95,7 +103,8 @@ def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_
     of :data:`~sb3_dbrm.reports.sections.MARGINS`), and does it improve DBRM, and the Q-learning arm where the
     factor has one, over the thesis settings (:func:`greater`)? Hypotheses H1 to H3 compare DBRM with the Q-learning
     arm of the same factor (DQN, or Double DQN for H3); the factors of DBRM alone (β, timeouts terminal) with DQN at
-    the thesis settings. An env without a margin gets no "level with" claim.
+    the thesis settings. An env without a margin gets no "level with" claim. The base settings are the first factor
+    of ``frame`` (:func:`factor_frame`'s order), their Q-learning arm the one their runs have (DQN, or Double DQN).
 
     These are findings of this project's factor study, not claims of the thesis.
 
@@ -105,6 +114,10 @@ def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_
     :return: the verdicts
     """
     rows = final_rows(frame)
+    order = [str(factor) for factor in frame["factor"].cat.categories]
+    base = order[0] if order else THESIS_SETTINGS
+    base_arms = sorted(set(frame.loc[frame["factor"] == base, "algorithm"]) - {DBRM})
+    q_base = base_arms[0] if base_arms else "DQN"
     verdicts = []
     for env, group in rows.groupby("env", sort=True):
 
@@ -112,23 +125,23 @@ def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_
             chosen = group[(group["factor"] == factor) & (group["algorithm"] == algorithm)]
             return chosen.sort_values("seed")["mc_return"].to_numpy(dtype=float)
 
-        dbrm_base, dqn_base = finals(THESIS_SETTINGS, DBRM), finals(THESIS_SETTINGS, "DQN")
-        for factor in _order(group):
-            if factor == THESIS_SETTINGS:
+        dbrm_base, dqn_base = finals(base, DBRM), finals(base, q_base)
+        for factor in [factor for factor in order if factor in set(group["factor"])]:
+            if factor == base:
                 continue
             arms = sorted(set(group.loc[group["factor"] == factor, "algorithm"]) - {DBRM})
-            q_name = arms[0] if arms else "DQN"
+            q_name = arms[0] if arms else q_base
             q_values = finals(factor, q_name) if arms else dqn_base
             dbrm = finals(factor, DBRM)
             if len(dbrm) and env in margins:
-                where = "under the same factor" if arms else "at the thesis settings"
+                where = "under the same factor" if arms else f"at the {base}"
                 verdicts.append(
                     not_worse(
                         f"{PREFIX} {factor} brings DBRM level with {q_name} {where} on {env}",
                         dbrm,
                         q_values,
                         margins[env],
-                        (f"DBRM, {factor}", f"{q_name}, {factor if arms else THESIS_SETTINGS}"),
+                        (f"DBRM, {factor}", f"{q_name}, {factor if arms else base}"),
                         min_n=min_n,
                         learns=BREAKDOWN.get(env),
                     )
@@ -136,21 +149,21 @@ def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_
             if len(dbrm):
                 verdicts.append(
                     greater(
-                        f"{PREFIX} {factor} improves DBRM over the thesis settings on {env}",
+                        f"{PREFIX} {factor} improves DBRM over the {base} on {env}",
                         dbrm,
                         dbrm_base,
-                        (f"DBRM, {factor}", f"DBRM, {THESIS_SETTINGS}"),
+                        (f"DBRM, {factor}", f"DBRM, {base}"),
                         min_n=min_n,
                     )
                 )
             if arms:
-                against = "the thesis settings" if q_name == "DQN" else "DQN at the thesis settings"
+                against = f"the {base}" if q_name == q_base else f"{q_base} at the {base}"
                 verdicts.append(
                     greater(
                         f"{PREFIX} {factor} improves {q_name} over {against} on {env}",
                         q_values,
                         dqn_base,
-                        (f"{q_name}, {factor}", f"DQN, {THESIS_SETTINGS}"),
+                        (f"{q_name}, {factor}", f"{q_base}, {base}"),
                         min_n=min_n,
                     )
                 )
@@ -169,13 +182,16 @@ def _pairs_text(pairs: Sequence[tuple[str | None, str]]) -> str:
     return ", ".join(f"{before} → {after}" for before, after in pairs)
 
 
-def changes_markdown(changes: dict[str, dict[str, dict[str, list[tuple[str | None, str]]]]]) -> str:
+def changes_markdown(
+    changes: dict[str, dict[str, dict[str, list[tuple[str | None, str]]]]], labels: dict[str, str] = FACTOR_SWEEPS
+) -> str:
     """
-    Markdown: one line per factor sweep, what it changed from the thesis settings, per algorithm.
+    Markdown: one line per factor sweep, what it changed from the base settings, per algorithm.
 
     :param changes: per sweep name, per algorithm (``dqn``, ...), per setting: its ``(before, after)`` values as
         text, ``before`` ``None`` where the thesis settings leave it at the algorithm's default and do not name it
         (:func:`sb3_dbrm.experiments.reproduce.setting_changes` makes them from the specs that ran)
+    :param labels: the factor of each factor sweep
     :return: the lines
     """
     lines = []
@@ -185,7 +201,7 @@ def changes_markdown(changes: dict[str, dict[str, dict[str, list[tuple[str | Non
             text = "; ".join(f"`{key}` {_pairs_text(pairs)}" for key, pairs in settings.items()) or "nothing"
             by_algo.setdefault(text, []).append(ALGORITHM_NAMES.get(algo, algo))
         parts = [f"{' and '.join(names)}: {text}" for text, names in by_algo.items()]
-        lines.append(f"- **{FACTOR_SWEEPS.get(sweep, sweep)}** (`{sweep}`): " + "; ".join(parts) + ".")
+        lines.append(f"- **{labels.get(sweep, sweep)}** (`{sweep}`): " + "; ".join(parts) + ".")
     return "\n".join(lines) + "\n" if lines else ""
 
 
@@ -201,6 +217,8 @@ def factors_section(
     out: Path,
     gamma: float = 0.99,
     changes: dict[str, Any] | None = None,
+    base: str = THESIS_SETTINGS,
+    labels: dict[str, str] = FACTOR_SWEEPS,
 ) -> Section:
     """
     The factor study's part of the report: figures ``factors.png`` (the thesis settings, β and timeouts terminal)
@@ -212,31 +230,33 @@ def factors_section(
     :param out: the report's folder
     :param gamma: the runs' discount factor, for the flat value -1/(1-γ) the text names
     :param changes: what each factor sweep changed (see :func:`changes_markdown`); ``None``: not stated
+    :param base: the name of the on-policy runs' settings (the thesis's, or deepq's in the deepq profile)
+    :param labels: the factor of each factor sweep
     :return: the section
     """
-    frame = factor_frame(onpolicy, factors)
-    hypotheses = frame["factor"].isin([THESIS_SETTINGS, *(FACTOR_SWEEPS[name] for name in HYPOTHESES)])
-    dbrm_only = ~hypotheses | (frame["factor"] == THESIS_SETTINGS)
+    frame = factor_frame(onpolicy, factors, base, labels)
+    hypotheses = frame["factor"].isin([base, *(labels[name] for name in HYPOTHESES)])
+    dbrm_only = ~hypotheses | (frame["factor"] == base)
     factors_figure(frame[dbrm_only], out / "factors.png")
     markdown = []
-    if hypotheses.any() and set(frame.loc[hypotheses, "factor"]) != {THESIS_SETTINGS}:
+    if hypotheses.any() and set(frame.loc[hypotheses, "factor"]) != {base}:
         factors_figure(frame[hypotheses], out / "factors_hypotheses.png", "Hypotheses H1 to H3 (beyond the thesis)")
         markdown.append("![Hypotheses H1 to H3](factors_hypotheses.png)\n")
     envs = sorted(frame["env"].unique())
     stated = ", ".join(f"{env} {MARGINS[env]:g}" for env in envs if env in MARGINS)
     markdown.append(
-        "Beyond the thesis. The thesis settings are the on-policy experiment's runs (DBRM's with β = 1); each factor\n"
+        f"Beyond the thesis. The {base} are the on-policy experiment's runs (DBRM's with β = 1); each factor\n"
         "changes one thing on top of them"
         + (
-            " (from the specs that ran; a value without an arrow is set where the thesis settings keep the\n"
-            "algorithm's default):\n\n" + changes_markdown(changes)
+            f" (from the specs that ran; a value without an arrow is set where the {base} keep the\n"
+            "algorithm's default):\n\n" + changes_markdown(changes, labels)
             if changes
             else ".\n"
         )
         + "\n*level with*: not worse than the Q-learning arm by more than a margin of 10% of the env's range of returns"
         + (f" ({stated})" if stated else "")
-        + ",\nH1 to H3 against the Q-learning arm of the same factor, β and timeouts terminal against DQN at the thesis\n"
-        "settings; *improves*: the final return is higher than at the thesis settings.\n"
+        + f",\nH1 to H3 against the Q-learning arm of the same factor, β and {labels['factors_timeouts']} against the"
+        f" Q-learning arm at the\n{base}; *improves*: the final return is higher than at the {base}.\n"
         "*terminated training episodes*: episodes that ended by termination, not the time limit, during training\n"
         f"(the successes: the only transitions that anchor Q below the flat -1/(1-γ) = {-1 / (1 - gamma):.4g});\n"
         "*q0*: mean max_a Q(s0, a) of the final model over 10 initial states, *mc0*: the discounted return its\n"

@@ -34,6 +34,21 @@ DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where
 MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
 # "Breaks down" / "fails" / "does not learn": a mean final return below 80% of the way from the best to the worst
 BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
+# the Q-learning arm of the thesis's experiments, as the reports name it: SB3's DQN (the thesis's text), or Double DQN
+# (Baselines deepq's, the deepq profile's)
+Q_LEARNING_ARMS = {"dqn": "DQN", "double_dqn": "Double DQN"}
+
+
+def q_learning_arm(*frames: pd.DataFrame) -> tuple[str, str]:
+    """
+    The Q-learning arm of some results: its ``algo`` and its name, the first of :data:`Q_LEARNING_ARMS` they hold.
+
+    :param frames: tidy results
+    :return: ``("dqn", "DQN")`` or ``("double_dqn", "Double DQN")`` (DQN when they hold neither)
+    """
+    present = {algo for frame in frames if "algo" in frame for algo in frame["algo"].unique()}
+    algo = next((algo for algo in Q_LEARNING_ARMS if algo in present), "dqn")
+    return algo, Q_LEARNING_ARMS[algo]
 
 
 @dataclass

@@ -15,6 +15,7 @@ from sb3_dbrm.reports.sections import (
     Section,
     diagnostics_table,
     final_rows,
+    q_learning_arm,
     steps_text,
 )
 from sb3_dbrm.reports.stats import mean_ci
@@ -49,13 +50,14 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.1: DQN vs DBRM, each collecting its own data."""
     learning_figure(frame, out / "fig4_1_onpolicy.png", envs=_envs(frame), rows=LEARNING_ROWS, title="On-policy (Fig. 4.1)")
     claims = []
+    q, q_name = q_learning_arm(frame)
     if "CartPole-v1" in frame["env"].values:
         claims.append(
             greater(
                 "DBRM significantly outperforms Q-learning on CartPole on-policy",
                 _finals(frame, env="CartPole-v1", algo="dbrm"),
-                _finals(frame, env="CartPole-v1", algo="dqn"),
-                ("DBRM", "DQN"),
+                _finals(frame, env="CartPole-v1", algo=q),
+                ("DBRM", q_name),
             )
         )
     for env in ("Acrobot-v1", "MountainCar-v0"):
@@ -64,18 +66,18 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
                 not_worse(
                     f"DBRM compares favorably to Q-learning on {env} on-policy",
                     _finals(frame, env=env, algo="dbrm"),
-                    _finals(frame, env=env, algo="dqn"),
+                    _finals(frame, env=env, algo=q),
                     MARGINS[env],
-                    ("DBRM", "DQN"),
+                    ("DBRM", q_name),
                     learns=BREAKDOWN[env],
                 )
             )
     parts = [
         greater(
-            f"{env}: DQN's L_D(f; f) above DBRM's",
-            _finals(frame, "bellman_residual", env=env, algo="dqn"),
+            f"{env}: {q_name}'s L_D(f; f) above DBRM's",
+            _finals(frame, "bellman_residual", env=env, algo=q),
             _finals(frame, "bellman_residual", env=env, algo="dbrm"),
-            ("DQN", "DBRM"),
+            (q_name, "DBRM"),
         )
         for env in _envs(frame)
     ]
@@ -104,11 +106,12 @@ def noise_section(frame: pd.DataFrame, out: Path) -> Section:
         finals = final_rows(frame[frame["algo"] == algo]).pivot_table(index="seed", columns="noise_level", values="mc_return")
         return (finals[low] - finals[high]).dropna().to_numpy()
 
+    q, q_name = q_learning_arm(frame)
     claim = greater(
         f"DBRM degrades with noise faster than Q-learning (MountainCar, noise {low:g} to {high:g})",
         drops("dbrm"),
-        drops("dqn"),
-        ("DBRM's drop", "DQN's drop"),
+        drops(q),
+        ("DBRM's drop", f"{q_name}'s drop"),
     )
     return Section(TITLES["noise"], "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
 
@@ -152,13 +155,14 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
                         ("on-policy", "off-policy"),
                     )
                 )
+        q, q_name = q_learning_arm(frame, onpolicy)
         parts = [
             not_worse(
                 env,
-                _finals(frame, env=env, algo="dqn"),
-                _finals(onpolicy, env=env, algo="dqn"),
+                _finals(frame, env=env, algo=q),
+                _finals(onpolicy, env=env, algo=q),
                 MARGINS[env],
-                ("off-policy DQN", "on-policy DQN"),
+                (f"off-policy {q_name}", f"on-policy {q_name}"),
                 learns=BREAKDOWN.get(env),
             )
             for env in _envs(frame)
