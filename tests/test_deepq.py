@@ -250,6 +250,32 @@ def test_fleet_restores_each_members_best_check(algo):
         assert not th.equal(restored[k], after[STEPS - 2][k])
 
 
+class Interrupted(Exception):
+    pass
+
+
+def test_a_resumed_fleet_restores_what_an_uninterrupted_one_does(tmp_path):
+    def make() -> Fleet:
+        kwargs = dict(learning_starts=LEARNING_STARTS, learning_rate=1e-2, policy_kwargs=dict(net_arch=[16]))
+        return Fleet("dbrm", ENV_ID, seeds=[0, 1], device="cpu", best_checkpoint_freq=CHECK_FREQ, **kwargs)
+
+    straight = make().learn(STEPS)
+
+    def stop(step, *transitions):
+        if step == 1_000:  # after the checkpoint of step 800: seed 1 saved (at 200), seed 0's best (800) still ahead
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        make().learn(STEPS, checkpoint_dir=tmp_path, checkpoint_interval=400, recorder=stop)
+    resumed = make().learn(STEPS, checkpoint_dir=tmp_path, checkpoint_interval=400)
+    assert list(resumed.best_checkpoints.saved_steps) == list(straight.best_checkpoints.saved_steps) == [800, 200]
+    assert th.equal(resumed.q_net.flat(), straight.q_net.flat())
+    with pytest.raises(ValueError, match="checkpoint of another fleet"):  # the restore is part of what defines a fleet
+        Fleet("dbrm", ENV_ID, seeds=[0, 1], device="cpu", learning_starts=LEARNING_STARTS).learn(
+            STEPS, checkpoint_dir=tmp_path
+        )
+
+
 # ---- the profile against the doc's table (docs/deepq.md) ---------------------------------------------------------
 
 DOC = Path(__file__).parents[1] / "docs" / "deepq.md"

@@ -1,5 +1,5 @@
 """
-``python -m sb3_dbrm reproduce [EXPERIMENT ...|all] --profile quick|thesis --out DIR``: the thesis's experiments,
+``python -m sb3_dbrm reproduce [EXPERIMENT ...|all] --profile quick|thesis|deepq|... --out DIR``: the thesis's experiments,
 figures and claims from one command.
 
 Each experiment is a sweep of the shipped specs (``sb3_dbrm/experiments/specs``), resized by the profile, run

@@ -5,7 +5,8 @@ Which module does what:
 
 - ``fleet``: :class:`Fleet`, the public class, built in layers, one module each: ``settings`` (the arguments
   checked, the SB3 class's reading of the hyperparameters, the construction), ``update`` (the gradient step),
-  ``resume`` (checkpoints and resuming), ``loops`` (``learn`` and ``learn_offline``) and ``export`` (members as
+  ``resume`` (checkpoints and resuming), ``loops`` (``learn`` and ``learn_offline``), ``restore`` (each member's
+  best-checkpoint restore at the end of an online run, its state in ``best_checkpoint``) and ``export`` (members as
   SB3 models, ``save``).
 - ``networks`` (the stacked Q-networks), ``adam`` (their K Adams), ``backprop`` (the gradient by hand),
   ``buffers`` (replay buffers and each member's random streams), ``envs`` (the batched environments, one module

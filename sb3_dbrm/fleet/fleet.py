@@ -54,6 +54,9 @@ class Fleet(FleetExport):
         keeps it); evaluation episodes have their own cap (:class:`~sb3_dbrm.fleet.evaluation.FleetEvaluation`)
     :param backprop: compute the gradient by hand (:mod:`sb3_dbrm.fleet.backprop`) where the architecture
         allows (tanh or ReLU MLPs): the same gradient as autograd, which ``False`` uses, with less overhead
+    :param best_checkpoint_freq: each member restores its best checkpoint at the end of an online run, checked every
+        this many steps (Baselines deepq's ``checkpoint_freq``, as :class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`);
+        ``None``: no restore
     :param hyperparams: the SB3 class's keyword arguments
     """
 
