@@ -44,6 +44,8 @@ class DatasetConfig:
     :param env_id: environment id
     :param noise_level: probability that the environment ignores the action (0: deterministic)
     :param seed: seed of the collection
+    :param best_checkpoint_freq: the collector restores its best checkpoint when its learning ends, checked every
+        this many steps (:class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`); ``None``: no restore
     """
 
     algo: str
@@ -55,15 +57,20 @@ class DatasetConfig:
     env_id: str
     noise_level: float
     seed: int
+    best_checkpoint_freq: int | None = None
 
     @property
     def dataset_id(self) -> str:
         """Folder name: readable (env, noise, seed) and a hash of the whole configuration."""
-        return _safe(f"{self.env_id}_noise{self.noise_level!r}_seed{self.seed}_{config_hash(asdict(self))}")
+        return _safe(f"{self.env_id}_noise{self.noise_level!r}_seed{self.seed}_{config_hash(self.to_dict())}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The configuration as a JSON-serializable dict."""
-        return asdict(self)
+        """The configuration as a JSON-serializable dict (``best_checkpoint_freq`` only when set)."""
+        config = asdict(self)
+        # datasets made before the key existed keep their ids and config.json
+        if config["best_checkpoint_freq"] is None:
+            del config["best_checkpoint_freq"]
+        return config
 
 
 @dataclass(frozen=True)
@@ -88,6 +95,9 @@ class RunConfig:
     :param eval_max_episode_steps: cap on evaluation episodes
     :param eval_replace_time_limit: make the cap the evaluation env's only time limit
     :param dataset: the dataset of an offline run
+    :param best_checkpoint_freq: an online run restores its best checkpoint at the end of training, checked every
+        this many steps (:class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`, before the last evaluation); ``None``:
+        no restore
     """
 
     sweep: str
@@ -106,6 +116,7 @@ class RunConfig:
     eval_max_episode_steps: int | None = 1_000
     eval_replace_time_limit: bool = False
     dataset: DatasetConfig | None = None
+    best_checkpoint_freq: int | None = None
 
     @property
     def run_id(self) -> str:
@@ -120,11 +131,14 @@ class RunConfig:
         return _safe("_".join(parts))
 
     def to_dict(self) -> dict[str, Any]:
-        """The configuration as a JSON-serializable dict (``max_episode_steps`` only when set)."""
+        """The configuration as a JSON-serializable dict (``max_episode_steps`` and ``best_checkpoint_freq`` only when set)."""
         config = asdict(self)
-        # the config.json of runs made before the key existed, which the runner compares, has no such entry
-        if config["max_episode_steps"] is None:
-            del config["max_episode_steps"]
+        # the config.json of runs made before the keys existed, which the runner compares, has no such entries
+        for key in ("max_episode_steps", "best_checkpoint_freq"):
+            if config[key] is None:
+                del config[key]
+        if self.dataset is not None:
+            config["dataset"] = self.dataset.to_dict()
         return config
 
 

@@ -1,5 +1,5 @@
 """
-``python -m sb3_dbrm reproduce [EXPERIMENT ...|all] --profile quick|thesis --out DIR``: the thesis's experiments,
+``python -m sb3_dbrm reproduce [EXPERIMENT ...|all] --profile quick|thesis|deepq|... --out DIR``: the thesis's experiments,
 figures and claims from one command.
 
 Each experiment is a sweep of the shipped specs (``sb3_dbrm/experiments/specs``), resized by the profile, run
@@ -23,7 +23,14 @@ from sb3_dbrm.common.checks import int_at_least, output_folder
 from sb3_dbrm.experiments.executors import EXECUTORS
 from sb3_dbrm.experiments.plan import plan
 from sb3_dbrm.experiments.plan_table import plan_text
-from sb3_dbrm.experiments.profiles import EXPERIMENTS, PROFILES, experiment_envs, experiment_sweeps, profile_spec
+from sb3_dbrm.experiments.profiles import (
+    EXPERIMENTS,
+    PROFILES,
+    experiment_envs,
+    experiment_sweeps,
+    profile_settings,
+    profile_spec,
+)
 from sb3_dbrm.experiments.rates import FLEET_OFFLINE_RATE, FLEET_ONLINE_RATE, SPEED_CHECK_ABOVE
 from sb3_dbrm.experiments.reproduction import Reproduction
 from sb3_dbrm.experiments.runner import DEFAULT_ENGINE, ENGINES
@@ -93,6 +100,15 @@ def reproduce(
         f"Made by `python -m sb3_dbrm reproduce {' '.join(experiments)} --profile {profile} --out {out}{flags}`"
         f" in {total / 60:.1f} minutes ({os.cpu_count()} CPUs)."
         + (f" Not in this report: {', '.join(others)}." if others else ""),
+        *(
+            [
+                "Settings: OpenAI Baselines `deepq.learn`'s, the thesis's stated settings with deepq's other defaults"
+                " (`docs/deepq.md`);",
+                "the Q-learning arm is Double DQN, and every online run restores its best checkpoint at the end.",
+            ]
+            if profile_settings(profile) == "deepq"
+            else []
+        ),
         f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({steps_text(N_RESAMPLES)} resamples,"
         " scipy.stats.bootstrap)" + (";" if job.specs else "."),
         *settings_text(job.specs.values()).splitlines(),

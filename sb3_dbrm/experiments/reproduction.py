@@ -15,7 +15,7 @@ import pandas as pd
 import torch as th
 
 from sb3_dbrm.experiments.pool import process_pool
-from sb3_dbrm.experiments.profiles import NEEDS, experiment_sweeps, hyperparameter, profile_spec
+from sb3_dbrm.experiments.profiles import NEEDS, experiment_sweeps, hyperparameter, profile_settings, profile_spec
 from sb3_dbrm.experiments.record import KEY
 from sb3_dbrm.experiments.reproduction_runs import ReproductionRuns
 from sb3_dbrm.experiments.settings import (
@@ -119,6 +119,10 @@ class Reproduction(ReproductionRuns):
             gamma = hyperparameter(self.specs["factors"].runs[0], "gamma")
             base = self.specs["onpolicy"]
             changes = {self.specs[name].name: setting_changes(base, self.specs[name]) for name in NEEDS["factors"][1:]}
+            if profile_settings(self.profile) == "deepq":
+                from sb3_dbrm.experiments.deepq_profile import BASE_LABEL, FACTOR_LABELS
+
+                return factors_section(onpolicy, factors, self.out, gamma, changes, BASE_LABEL, FACTOR_LABELS)
             return factors_section(onpolicy, factors, self.out, gamma, changes)
         assert experiment == "chain"
         start = time.perf_counter()

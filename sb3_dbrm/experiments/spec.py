@@ -45,6 +45,9 @@ TOP_LEVEL_DEFAULTS: dict[str, Any] = {
     "eval_max_episode_steps": 1_000,
     "eval_replace_time_limit": False,
     "max_episode_steps": None,  # the training episodes' time limit; default: the env's registered one
+    # restore the best checkpoint at the end of training, checked every this many steps (Baselines deepq's
+    # checkpoint_freq); default: no restore
+    "best_checkpoint_freq": None,
     "grid": None,  # required
     "hyperparams": {},
     "dataset": None,  # required in offline mode
@@ -56,6 +59,7 @@ DATASET_DEFAULTS: dict[str, Any] = {
     "train_timesteps": 0,
     "random_action_prob": 0.0,
     "hyperparams": None,  # default: the spec's hyperparams for the dataset's algo
+    "best_checkpoint_freq": None,  # the collector's restore at the end of its learning (as the runs')
 }
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -116,6 +120,14 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
         positive_int(max_steps, "max_episode_steps")
         if mode == "offline":
             raise SpecError("max_episode_steps: only for mode: online (offline runs train on a dataset, not in episodes)")
+    best_freq = spec["best_checkpoint_freq"]
+    if best_freq is not None:
+        positive_int(best_freq, "best_checkpoint_freq")
+        if mode == "offline":
+            raise SpecError(
+                "best_checkpoint_freq: only for mode: online (it follows the training episodes' returns; a dataset's"
+                " collector takes dataset.best_checkpoint_freq)"
+            )
 
     # The grid
     if spec["grid"] is None:
@@ -208,6 +220,7 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
                 eval_max_episode_steps=eval_max_steps,
                 eval_replace_time_limit=replace_time_limit,
                 dataset=dataset,
+                best_checkpoint_freq=best_freq,
             )
         )
     run_ids = [run.run_id for run in runs]
@@ -240,6 +253,8 @@ def _parse_dataset(section: Any, mode: str, hyperparams: dict[str, dict[str, Any
     positive_int(settings["n_steps"], "dataset.n_steps")
     positive_int(settings["train_timesteps"], "dataset.train_timesteps", minimum=0)
     probability(settings["random_action_prob"], "dataset.random_action_prob")
+    if settings["best_checkpoint_freq"] is not None:
+        positive_int(settings["best_checkpoint_freq"], "dataset.best_checkpoint_freq")
     if settings["policy"] == "learning" and (settings["train_timesteps"] or settings["random_action_prob"]):
         raise SpecError(
             "dataset: train_timesteps and random_action_prob are for policy: trained "

@@ -18,7 +18,7 @@ from torch import nn
 
 from sb3_dbrm import DBRM, DSBRM, DoubleDQN, PNormDBRM  # importing sb3_dbrm registers its environments
 from sb3_dbrm.common.checks import check_dqn_params
-from sb3_dbrm.common.heads import HEAD_INITS
+from sb3_dbrm.common.heads import HEAD_INITS, NETWORK_OPTIONS, TRUNK_INITS
 
 ALGORITHMS: dict[str, type[DQN]] = {
     "dqn": DQN,
@@ -29,7 +29,7 @@ ALGORITHMS: dict[str, type[DQN]] = {
 }
 # policy_kwargs of the Q-head (sb3_dbrm.common.heads): SB3's DQN takes them through QHeadPolicy, which the SB3
 # engine then builds; the other algorithms' MlpPolicy takes them itself
-HEAD_KWARGS = ("dueling", "head_net_arch", "head_activation_fn", "head_init")
+HEAD_KWARGS = NETWORK_OPTIONS
 # Set by the runner for every run, not by the spec
 RESERVED_HYPERPARAMS = ("self", "env", "seed", "tensorboard_log", "verbose", "_init_setup_model")
 
@@ -145,6 +145,9 @@ def _check_policy_kwargs(algo: str, hyperparams: dict[str, Any], key: str) -> No
     if "head_init" in value and value["head_init"] not in HEAD_INITS:
         allowed = ", ".join(HEAD_INITS)
         raise SpecError(f"{key}.head_init: unknown initialization {value['head_init']!r}; allowed values: {allowed}")
+    if "trunk_init" in value and value["trunk_init"] not in TRUNK_INITS:
+        allowed = ", ".join(TRUNK_INITS)
+        raise SpecError(f"{key}.trunk_init: unknown initialization {value['trunk_init']!r}; allowed values: {allowed}")
     head = [name for name in HEAD_KWARGS if name in value]
     if algo == "dqn" and head and hyperparams.get("policy", "MlpPolicy") != "MlpPolicy":
         raise SpecError(

@@ -12,6 +12,9 @@ from collections.abc import Sequence
 
 import torch as th
 
+# the fused kernel's four lists: parameters, gradients, first and second moments
+_Lists = tuple[list[th.Tensor], list[th.Tensor], list[th.Tensor], list[th.Tensor]]
+
 
 class StackedAdam:
     """
@@ -77,7 +80,7 @@ class StackedAdam:
         """The part of a buffer laid out as the parameters' storage that belongs to ``param``."""
         return flat.as_strided(param.shape, param.stride(), param.storage_offset())
 
-    def _fused_groups(self, learning_rates: Sequence[float]) -> list[tuple[float, tuple[list[th.Tensor], ...]]]:
+    def _fused_groups(self, learning_rates: Sequence[float]) -> list[tuple[float, _Lists]]:
         """
         The tensors of each call of the fused kernel: the parameters, gradients and moments, as lists of views of
         the flat buffers, one call per distinct learning rate.
@@ -102,9 +105,9 @@ class StackedAdam:
         for lr, members in by_rate.items():
             regions: list[tuple[int, int]] = []  # (start, end) in the flat buffers
             for param in self.params:
-                start, size = param.storage_offset(), param[0].numel()
+                start, size = int(param.storage_offset()), int(param[0].numel())
                 if shared and size % ALIGNMENT == 0:
-                    padded = -(-param.numel() // ALIGNMENT) * ALIGNMENT
+                    padded = -(-int(param.numel()) // ALIGNMENT) * ALIGNMENT
                     regions.append((start, start + padded))
                 else:
                     regions.extend((start + k * size, start + (k + 1) * size) for k in members)
@@ -119,7 +122,8 @@ class StackedAdam:
                     merged[-1] = (merged[-1][0], end)
                 else:
                     merged.append((begin, end))
-            groups.append((lr, tuple([buffer[begin:end] for begin, end in merged] for buffer in buffers)))
+            params, grads, exp_avgs, exp_avg_sqs = ([buffer[begin:end] for begin, end in merged] for buffer in buffers)
+            groups.append((lr, (params, grads, exp_avgs, exp_avg_sqs)))
         return groups
 
     @th.no_grad()
