@@ -5,12 +5,12 @@ import pandas as pd
 import pytest
 
 from sb3_dbrm.experiments import reproduce
-from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
+from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, decide
 from sb3_dbrm.reports.double_sampling import double_sampling_claims, double_sampling_table
-from sb3_dbrm.reports.thesis import BREAKDOWN, MARGINS
+from sb3_dbrm.reports.thesis import BREAKDOWN
 
 MAIN, SUPPORT = (
-    "DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
+    "(ours) DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
     "(ours) DBRM degrades with noise faster than DSBRM",
 )
 
@@ -49,7 +49,10 @@ NOBODY_LEARNS = {("MountainCar-v0", algo, level): -200.0 for algo in ("dqn", "db
 
 
 def _verdicts(frame: pd.DataFrame) -> dict:
-    return {claim.claim: claim for claim in double_sampling_claims(frame, MARGINS, BREAKDOWN)}
+    claims = double_sampling_claims(frame, BREAKDOWN)
+    verdicts = {claim.claim: claim for claim in decide(claims)}
+    assert {claim.family for claim in verdicts.values() if claim.parts} <= {"ours"}
+    return verdicts
 
 
 def test_dsbrm_dropping_like_dqn_reproduces_and_an_env_where_nobody_learns_is_left_out():
@@ -64,7 +67,7 @@ def test_dsbrm_dropping_like_dqn_reproduces_and_an_env_where_nobody_learns_is_le
 def test_dsbrm_dropping_like_dbrm_refutes_the_explanation():
     verdicts = _verdicts(_finals(_cartpole(dsbrm_at_04=120.0)))
     assert verdicts[MAIN].verdict == NOT_REPRODUCED
-    assert verdicts[SUPPORT].verdict == NOT_REPRODUCED  # DBRM's drop is DSBRM's: not faster (CI around 0 or below)
+    assert verdicts[SUPPORT].verdict == NOT_REPRODUCED  # DBRM's drop is DSBRM's: faster by the margin refuted
 
 
 def test_with_no_env_where_both_learn_the_claims_are_inconclusive():

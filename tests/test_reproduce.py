@@ -11,7 +11,7 @@ from sb3_dbrm.experiments.profiles import NEEDS, PROFILES, profile_spec
 from sb3_dbrm.experiments.reproduce import main, setting_changes
 from sb3_dbrm.experiments.spec import parse_spec
 from sb3_dbrm.reports import thesis
-from sb3_dbrm.reports.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, UNDERPOWERED
+from sb3_dbrm.reports.claims import NOT_REPRODUCED, REPRODUCED, UNDERPOWERED, decide
 
 FINAL = {  # (env, algo) -> final return: DBRM wins CartPole, ties Acrobot, loses MountainCar
     ("CartPole-v1", "dbrm"): 480.0,
@@ -58,7 +58,8 @@ RESIDUAL = {"dbrm": 0.01, "dqn": 1.0}
 
 
 def _verdicts(section: thesis.Section) -> dict[str, str]:
-    return {claim.claim: claim.verdict for claim in section.claims}
+    # a section's claims decided together, as one family would be
+    return {claim.claim: claim.verdict for claim in decide(section.claims)}
 
 
 def test_onpolicy_claims_and_figure(tmp_path):
@@ -93,7 +94,9 @@ def test_offline_claims(tmp_path):
     verdicts = _verdicts(section)
     assert verdicts["DBRM breaks down off-policy on Acrobot"] == REPRODUCED
     assert verdicts["DBRM degrades off-policy on CartPole-v1 (on-policy above off-policy)"] == REPRODUCED
-    assert verdicts["DBRM degrades off-policy on MountainCar-v0 (on-policy above off-policy)"] == INCONCLUSIVE
+    # the same return on and off (-190, SD 2 over 10 seeds): the refutation test shows any advantage below the margin
+    assert verdicts["DBRM degrades off-policy on MountainCar-v0 (on-policy above off-policy)"] == NOT_REPRODUCED
+    # off-policy DQN within the margin of on-policy DQN on every env: equivalence shown
     assert verdicts["Q-learning is not sensitive to off-policy data"] == REPRODUCED
 
 
@@ -270,9 +273,10 @@ def _report_section(report: str, title: str) -> str:
 
 
 def _claim_row(report: str, claim: str) -> str:
-    (row,) = [line for line in report.splitlines() if line.startswith(f"| {claim}")]
+    table = report.split("## Claims\n", 1)[1].split("### Evidence", 1)[0]  # the claims' table, not the sensitivity's
+    (row,) = [line for line in table.splitlines() if line.startswith(f"| {claim}")]
     # the smoke profile's 2 seeds are too few to decide: underpowered (claims.MIN_SEEDS)
-    assert re.search(r"\| \*\*(reproduced|not reproduced|inconclusive|underpowered)\*\* \|", row), row
+    assert re.search(r"\| \*\*(reproduced|not reproduced|inconclusive|underpowered at n = 2)\*\* \|", row), row
     return row
 
 
@@ -286,7 +290,7 @@ def test_noise_section_end_to_end(tmp_path, capsys):
     section = _report_section(report, "Noise sweep (Fig. 4.2)")
     assert "![Noise sweep (Fig. 4.2)](fig4_2_noise.png)" in section
     rows = [line.split(" | ")[:3] for line in section.splitlines() if line.startswith(("| dbrm |", "| dqn |"))]
-    assert rows == [["| dbrm", "0.0", "2"], ["| dbrm", "0.4", "2"], ["| dqn", "0.0", "2"], ["| dqn", "0.4", "2"]]
+    assert rows == [["| dbrm", "0", "2"], ["| dbrm", "0.4", "2"], ["| dqn", "0", "2"], ["| dqn", "0.4", "2"]]
     assert (tmp_path / "fig4_2_noise.png").read_bytes()[:4] == b"\x89PNG"
     results = pd.read_csv(tmp_path / "results.csv")
     mountaincar = results[results["sweep"] == "mountaincar_noise"]
@@ -393,7 +397,7 @@ STUDY = {
     ("factors_residual_weight", "dbrm"): -120.0,  # β = 0; β = 0.5 at -200
     ("factors_timeouts", "dbrm"): -210.0,
     ("factors_time_limit", "dqn"): -150.0,
-    ("factors_time_limit", "dbrm"): -160.0,
+    ("factors_time_limit", "dbrm"): -150.0,
     ("factors_deepq_head", "double_dqn"): -100.0,
     ("factors_deepq_head", "dbrm"): -190.0,
 }
@@ -404,12 +408,14 @@ def test_factor_study_judges_each_factor_against_the_thesis_settings_and_the_q_l
 
     onpolicy, factors = _factor_study(STUDY)
     section = factors_section(onpolicy, factors, tmp_path)
-    verdicts = {claim.claim.split(") ", 1)[1].removesuffix(" on MountainCar-v0"): claim.verdict for claim in section.claims}
+    decided = decide(section.claims)
+    verdicts = {claim.claim.split(") ", 1)[1].removesuffix(" on MountainCar-v0"): claim.verdict for claim in decided}
     assert verdicts == {
-        # H1: DBRM within the margin (20) of DQN under the same time limit, better than at the thesis settings
+        # H1: DBRM level with DQN under the same time limit (the MountainCar margin is 4.96), better than at the
+        # thesis settings; DQN the same with H1 as without: an improvement of the margin is refuted
         "H1 (time limit) brings DBRM level with DQN under the same factor": REPRODUCED,
         "H1 (time limit) improves DBRM over the thesis settings": REPRODUCED,
-        "H1 (time limit) improves DQN over the thesis settings": INCONCLUSIVE,
+        "H1 (time limit) improves DQN over the thesis settings": NOT_REPRODUCED,
         # H3: both arms improve, Double DQN more
         "H3 (deepq head) brings DBRM level with Double DQN under the same factor": NOT_REPRODUCED,
         "H3 (deepq head) improves DBRM over the thesis settings": REPRODUCED,
@@ -418,17 +424,16 @@ def test_factor_study_judges_each_factor_against_the_thesis_settings_and_the_q_l
         "β = 0 (semi-gradient) brings DBRM level with DQN at the thesis settings": REPRODUCED,
         "β = 0 (semi-gradient) improves DBRM over the thesis settings": REPRODUCED,
         "β = 0.5 brings DBRM level with DQN at the thesis settings": NOT_REPRODUCED,
-        "β = 0.5 improves DBRM over the thesis settings": INCONCLUSIVE,
+        "β = 0.5 improves DBRM over the thesis settings": NOT_REPRODUCED,  # the same as the thesis settings
         "timeouts terminal brings DBRM level with DQN at the thesis settings": NOT_REPRODUCED,
         "timeouts terminal improves DBRM over the thesis settings": NOT_REPRODUCED,
     }
-    assert all(claim.claim.startswith("(factor study, not a thesis claim)") for claim in section.claims)
-    assert "non-inferiority, margin 20" in next(claim.rule for claim in section.claims if "level with" in claim.claim)
+    assert all(claim.claim.startswith("(factor study, not a thesis claim)") and claim.family == "factors" for claim in decided)
+    level = next(claim for claim in decided if "level with" in claim.claim)
+    assert level.test == "non-inferiority (Welch t)" and level.margin == pytest.approx(0.05 * (200 - 100.849))
     # CartPole is not in the factor sweeps; one table per env, a row per factor and algorithm, in the study's order
-    assert (
-        "CartPole" not in section.markdown
-        and "margin of 10% of the env's range of returns (MountainCar-v0 20)" in section.markdown
-    )
+    stated = "margin of 5% of the env's span from random play to the best known return (MountainCar-v0 4.96)"
+    assert "CartPole" not in section.markdown and stated in section.markdown
     rows = _env_table(section.markdown, "MountainCar-v0")
     assert [tuple(cell.strip() for cell in row.split("|")[1:3]) for row in rows] == [
         ("thesis settings", "DBRM"),
@@ -474,7 +479,7 @@ def test_factor_claims_are_underpowered_below_ten_seeds():
 
     onpolicy, factors = _factor_study(STUDY)
     few = [frame[frame["seed"] < 3] for frame in (onpolicy, *factors)]
-    verdicts = factor_claims(factor_frame(few[0], few[1:]))
+    verdicts = decide(factor_claims(factor_frame(few[0], few[1:])))
     assert len(verdicts) == 12 and {verdict.verdict for verdict in verdicts} == {UNDERPOWERED}
 
 

@@ -97,7 +97,8 @@ def test_a_partly_finished_sweep_says_how_many_runs_are_done_instead_of_verdicts
     assert "reproduced: DBRM drifts on the chain MDP" in out and "L_D(f;f)" not in out
     report = (tmp_path / "REPORT.md").read_text()
     claims = report.split("## Claims", 1)[1].split("\n## ", 1)[0]
-    assert "| On-policy (Fig. 4.1): its claims | **7 of 12 runs done** | verdicts once every run is done |" in claims
+    pending = "| On-policy (Fig. 4.1): its claims | | | | | | | | **7 of 12 runs done**: verdicts once every run is done |"
+    assert pending in claims
     assert "Q-learning on CartPole" not in claims and "| DBRM drifts on the chain MDP" in claims
     section = report.split("## On-policy (Fig. 4.1)\n", 1)[1].split("\n## ", 1)[0]
     assert section.startswith("\n**7 of 12 runs done**") and "Runs done per sweep: `onpolicy` 7 of 12." in section
@@ -274,7 +275,7 @@ def test_the_record_stands_in_for_run_folders_that_are_gone(tmp_path):
     assert len(runs) == 12 and runs["seconds"].eq(2.0).all()
     shutil.rmtree(tmp_path / "runs")
     (again,) = reproduce(["onpolicy"], "smoke", tmp_path, workers=1, train=False)
-    assert again.progress is None and [c.evidence for c in again.claims] == [c.evidence for c in first.claims]
+    assert again.progress is None and [c.evidence for c in again.verdicts] == [c.evidence for c in first.verdicts]
     report = (tmp_path / "REPORT.md").read_text()
     assert "report only, 12 runs done (12 from results.csv) | 0.0 | 0.4 |" in report
     assert len(pd.read_csv(tmp_path / "results.csv")) == 12 * 3

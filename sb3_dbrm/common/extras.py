@@ -5,6 +5,7 @@ EXTRAS = {
     "pandas": "experiments",
     "matplotlib": "experiments",
     "scipy": "experiments",
+    "statsmodels": "experiments",
     "tbparse": "experiments",
     "rich": "experiments",
     "yaml": "experiments",

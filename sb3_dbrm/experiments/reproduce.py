@@ -580,7 +580,7 @@ class Reproduction:
             return incomplete_section(TITLES["noise"], n_known, len(keys), detail, unit="bias terms")
         section = thesis.noise_section(mountaincar, self.out)
         section.markdown += double_sampling_markdown(frame, bias, self.out)
-        section.claims += double_sampling_claims(frame, thesis.MARGINS, thesis.BREAKDOWN)
+        section.claims += double_sampling_claims(frame, thesis.BREAKDOWN)
         return section
 
     def bias_terms(self, frame: pd.DataFrame) -> pd.DataFrame | None:
@@ -828,6 +828,6 @@ def main(argv: list[str] | None = None) -> int:
     for section in sections:
         if section.progress is not None:
             print(f"{section.progress:>15}: {section.title} (no verdicts yet)")
-        for claim in section.claims:
-            print(f"{claim.verdict:>15}: {claim.claim} ({claim.evidence})")
+        for claim in section.verdicts:
+            print(f"{claim.verdict:>15}: {claim.claim} ({claim.label}; {claim.evidence})")
     return 0

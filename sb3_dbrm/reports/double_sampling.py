@@ -8,7 +8,6 @@ the bias term each trained model's f carries on its env, measured by the determi
 at states the model's greedy policy visits).
 """
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import INCONCLUSIVE, Verdict, all_of, greater, not_worse
+from sb3_dbrm.reports.claims import CAPS, INCONCLUSIVE, Claim, Verdict, all_of, greater, not_worse
 from sb3_dbrm.reports.figures import curve_with_ci
 from sb3_dbrm.reports.stats import mean_ci
 
@@ -79,33 +78,35 @@ def _drops(finals: pd.DataFrame, env: str, algo: str, low: float, high: float) -
     return (table[low] - table[high]).dropna().to_numpy()
 
 
-def double_sampling_claims(frame: pd.DataFrame, margins: dict[str, float], breakdown: dict[str, float]) -> list[Verdict]:
+def double_sampling_claims(frame: pd.DataFrame, breakdown: dict[str, float]) -> list[Claim | Verdict]:
     """
-    Our claims: DSBRM degrades no faster than Q-learning, and DBRM degrades faster than DSBRM.
+    Our claims (the family ``ours``): DSBRM degrades no faster than Q-learning (non-inferiority of minus the drop, the
+    env's margin), and DBRM degrades faster than DSBRM (superiority).
 
     Judged on each env where both compared arms learn at the lowest noise level (mean final return above the
     env's breakdown threshold): a drop needs something to drop from. An env where one does not learn is named in
-    the evidence and left out; with no env left the claim is inconclusive.
+    the evidence and left out; with no env left the claim is inconclusive. Each arm collects its own data: the arms'
+    drops are not paired (each drop pairs one arm's runs of a seed at the two noise levels).
 
     :param frame: tidy results of the noise sweeps (``algo`` among dqn, dbrm, dsbrm; several ``noise_level`` s)
-    :param margins: per env, the largest extra drop still counted as "no faster" (the thesis claims' margins)
     :param breakdown: per env, the mean final return a learning agent exceeds
-    :return: the two verdicts
+    :return: the two claims, undecided (or decided inconclusive where no env is left)
     """
     finals = _finals(frame)
     levels = sorted(finals["noise_level"].unique())
     low, high = levels[0], levels[-1]
-    claims = []
+    options = {"family": "ours", "cap": CAPS["on-policy"]}
+    claims: list[Claim | Verdict] = []
     for claim, (a, b), judge in (
         (
-            "DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
+            "(ours) DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
             ("dsbrm", "dqn"),
-            lambda env, x, y: not_worse(env, -x, -y, margins[env], ("minus DSBRM's drop", "minus DQN's drop")),
+            lambda env, x, y: not_worse(env, -x, -y, ("minus DSBRM's drop", "minus DQN's drop"), env=env, **options),
         ),
         (
             "(ours) DBRM degrades with noise faster than DSBRM",
             ("dbrm", "dsbrm"),
-            lambda env, x, y: greater(env, x, y, ("DBRM's drop", "DSBRM's drop")),
+            lambda env, x, y: greater(env, x, y, ("DBRM's drop", "DSBRM's drop"), env=env, **options),
         ),
     ):
         parts, skipped = [], []
@@ -118,10 +119,11 @@ def double_sampling_claims(frame: pd.DataFrame, margins: dict[str, float], break
                 continue
             parts.append(judge(env, _drops(finals, env, a, low, high), _drops(finals, env, b, low, high)))
         rule = f"on every env where both learn at noise {low:g}, noise {low:g} to {high:g}"
-        verdict = all_of(claim, parts, rule) if parts else Verdict(claim, rule, INCONCLUSIVE, "no env where both learn")
-        if skipped:
-            verdict = replace(verdict, evidence=verdict.evidence + "; left out: " + "; ".join(skipped))
-        claims.append(verdict)
+        note = "; left out: " + "; ".join(skipped) if skipped else ""
+        if parts:
+            claims.append(all_of(claim, parts, rule, note))
+        else:
+            claims.append(Verdict(claim, rule, INCONCLUSIVE, "no env where both learn" + note))
     return claims
 
 

@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import MIN_SEEDS, Verdict, greater, not_worse
+from sb3_dbrm.reports import margins
+from sb3_dbrm.reports.claims import CAPS, MIN_SEEDS, Hypothesis, greater, not_worse
 from sb3_dbrm.reports.figures import learning_figure
-from sb3_dbrm.reports.sections import BREAKDOWN, MARGINS, TITLES, Section, diagnostics_table, final_rows
+from sb3_dbrm.reports.sections import BREAKDOWN, TITLES, Section, diagnostics_table, final_rows
 
 FACTOR_ROWS = (
     ("mc_return", "MC return"),
@@ -89,24 +90,26 @@ def factor_frame(onpolicy: pd.DataFrame, factors: list[pd.DataFrame]) -> pd.Data
     return frame
 
 
-def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_n: int = MIN_SEEDS) -> list[Verdict]:
+def factor_claims(frame: pd.DataFrame, min_n: int = MIN_SEEDS) -> list[Hypothesis]:
     """
-    For each env and each factor: does it bring DBRM level with Q-learning (:func:`not_worse`, with the env's margin
-    of :data:`~sb3_dbrm.reports.sections.MARGINS`), and does it improve DBRM, and the Q-learning arm where the
-    factor has one, over the thesis settings (:func:`greater`)? Hypotheses H1 to H3 compare DBRM with the Q-learning
-    arm of the same factor (DQN, or Double DQN for H3); the factors of DBRM alone (β, timeouts terminal) with DQN at
-    the thesis settings. An env without a margin gets no "level with" claim.
+    For each env and each factor: does it bring DBRM level with Q-learning (:func:`not_worse`, the env's margin of
+    :mod:`~sb3_dbrm.reports.margins`), and does it improve DBRM, and the Q-learning arm where the factor has one,
+    over the thesis settings (:func:`greater`)? Hypotheses H1 to H3 compare DBRM with the Q-learning arm of the same
+    factor (DQN, or Double DQN for H3); the factors of DBRM alone (β, timeouts terminal) with DQN at the thesis
+    settings. An env without a span gets no claim. Each arm collects its own data: the groups are not paired.
 
-    These are findings of this project's factor study, not claims of the thesis.
+    These are findings of this project's factor study, not claims of the thesis: the family ``factors``.
 
     :param frame: the output of :func:`factor_frame`
-    :param margins: the largest shortfall, per env, still counted as level (in return)
-    :param min_n: the fewest runs per group that may decide a claim (below it: underpowered)
-    :return: the verdicts
+    :param min_n: the fewest runs per group tested (below it: underpowered)
+    :return: the hypotheses, to be decided with the report's others
     """
     rows = final_rows(frame)
-    verdicts = []
+    claims = []
+    options = {"family": "factors", "cap": CAPS["on-policy"], "min_n": min_n}
     for env, group in rows.groupby("env", sort=True):
+        if env not in margins.ENVS:
+            continue
 
         def finals(factor: str, algorithm: str, group: pd.DataFrame = group) -> np.ndarray:
             chosen = group[(group["factor"] == factor) & (group["algorithm"] == algorithm)]
@@ -120,41 +123,42 @@ def factor_claims(frame: pd.DataFrame, margins: dict[str, float] = MARGINS, min_
             q_name = arms[0] if arms else "DQN"
             q_values = finals(factor, q_name) if arms else dqn_base
             dbrm = finals(factor, DBRM)
-            if len(dbrm) and env in margins:
+            if len(dbrm):
                 where = "under the same factor" if arms else "at the thesis settings"
-                verdicts.append(
+                claims.append(
                     not_worse(
                         f"{PREFIX} {factor} brings DBRM level with {q_name} {where} on {env}",
                         dbrm,
                         q_values,
-                        margins[env],
                         (f"DBRM, {factor}", f"{q_name}, {factor if arms else THESIS_SETTINGS}"),
-                        min_n=min_n,
+                        env=env,
                         learns=BREAKDOWN.get(env),
+                        **options,
                     )
                 )
-            if len(dbrm):
-                verdicts.append(
+                claims.append(
                     greater(
                         f"{PREFIX} {factor} improves DBRM over the thesis settings on {env}",
                         dbrm,
                         dbrm_base,
                         (f"DBRM, {factor}", f"DBRM, {THESIS_SETTINGS}"),
-                        min_n=min_n,
+                        env=env,
+                        **options,
                     )
                 )
             if arms:
                 against = "the thesis settings" if q_name == "DQN" else "DQN at the thesis settings"
-                verdicts.append(
+                claims.append(
                     greater(
                         f"{PREFIX} {factor} improves {q_name} over {against} on {env}",
                         q_values,
                         dqn_base,
                         (f"{q_name}, {factor}", f"DQN, {THESIS_SETTINGS}"),
-                        min_n=min_n,
+                        env=env,
+                        **options,
                     )
                 )
-    return verdicts
+    return claims
 
 
 def _pairs_text(pairs: Sequence[tuple[str | None, str]]) -> str:
@@ -223,7 +227,7 @@ def factors_section(
         factors_figure(frame[hypotheses], out / "factors_hypotheses.png", "Hypotheses H1 to H3 (beyond the thesis)")
         markdown.append("![Hypotheses H1 to H3](factors_hypotheses.png)\n")
     envs = sorted(frame["env"].unique())
-    stated = ", ".join(f"{env} {MARGINS[env]:g}" for env in envs if env in MARGINS)
+    stated = ", ".join(f"{env} {margins.margin(env):.3g}" for env in envs if env in margins.ENVS)
     markdown.append(
         "Beyond the thesis. The thesis settings are the on-policy experiment's runs (DBRM's with β = 1); each factor\n"
         "changes one thing on top of them"
@@ -233,7 +237,8 @@ def factors_section(
             if changes
             else ".\n"
         )
-        + "\n*level with*: not worse than the Q-learning arm by more than a margin of 10% of the env's range of returns"
+        + "\n*level with*: not worse than the Q-learning arm by more than a margin of "
+        + f"{margins.PRIMARY_FRACTION:.0%} of the env's span from random play to the best known return"
         + (f" ({stated})" if stated else "")
         + ",\nH1 to H3 against the Q-learning arm of the same factor, β and timeouts terminal against DQN at the thesis\n"
         "settings; *improves*: the final return is higher than at the thesis settings.\n"
@@ -245,4 +250,4 @@ def factors_section(
     )
     for env in envs:
         markdown += [f"\n**{env}**\n", diagnostics_table(frame[frame["env"] == env], ("factor", "algorithm"))]
-    return Section(TITLES["factors"], "factors.png", "\n".join(markdown), factor_claims(frame))
+    return Section(TITLES["factors"], "factors.png", "\n".join(markdown), list(factor_claims(frame)))

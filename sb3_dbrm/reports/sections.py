@@ -1,8 +1,8 @@
 """
 What the report's sections share: the :class:`Section` itself and its heading, the key of a run, its final
 evaluation, the diagnostics table of the final models (the on-policy section and the factor study both show it),
-the margins of the "as good as" claims (the thesis's and the factor study's) and the section of an experiment whose
-runs are not all done.
+the line below which an agent "fails" (the margins of the claims are :mod:`sb3_dbrm.reports.margins`'s) and the
+section of an experiment whose runs are not all done.
 
 A run is identified by its sweep and its ``run_id`` together (:data:`RUN_KEY`), the path of its folder under the
 output root: the same ``run_id`` names runs of different sweeps (``dbrm_Acrobot-v1_noise0.0_seed0`` is a run of
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import Verdict
+from sb3_dbrm.reports.claims import Claim, Hypothesis, Verdict
 from sb3_dbrm.reports.stats import iqm, mean_ci
 
 # the columns that identify one run in the tidy results: its sweep's folder and its own folder in it
@@ -30,9 +30,8 @@ TITLES = {
     "factors": "Factor study: why DBRM fails on Acrobot and MountainCar",
 }
 DIAGNOSTICS = pd.Index(["terminations", "q0", "mc0", "action_gap"])  # NaN where a frame lacks them
-# "As good as": within 10% of the env's range of returns (CartPole 0..500, Acrobot -500..0, MountainCar -200..0)
-MARGINS = {"CartPole-v1": 50.0, "Acrobot-v1": 50.0, "MountainCar-v0": 20.0}
-# "Breaks down" / "fails" / "does not learn": a mean final return below 80% of the way from the best to the worst
+# "Breaks down" / "fails" / "does not learn": a mean final return below 80% of the way from the best to the worst of
+# the envs' nominal ranges (CartPole 0..500, Acrobot -500..0, MountainCar -200..0); set before docs/statistics.md
 BREAKDOWN = {"CartPole-v1": 100.0, "Acrobot-v1": -400.0, "MountainCar-v0": -160.0}
 
 
@@ -44,16 +43,24 @@ class Section:
     :param title: the section's heading
     :param figure: the figure's file name, next to ``REPORT.md``
     :param markdown: the section's text and tables
-    :param claims: the verdicts of its claims
+    :param claims: its claims, to be decided with every other section's (:func:`sb3_dbrm.reports.claims.decide`), or
+        decided already (a :class:`~sb3_dbrm.reports.claims.Verdict`, as the chain MDP's)
     :param progress: ``"N of M runs done"`` while the experiment's runs are not all finished, and the section then
         has no figure and no verdicts; ``None`` when complete
+    :param verdicts: its claims' verdicts, once decided (:func:`sb3_dbrm.reports.thesis.write_report`)
     """
 
     title: str
     figure: str | None = None
     markdown: str = ""
-    claims: list[Verdict] = field(default_factory=list)
+    claims: list[Claim | Hypothesis | Verdict] = field(default_factory=list)
     progress: str | None = None
+    verdicts: list[Verdict] = field(default_factory=list)
+
+
+def key_text(value: object) -> str:
+    """A grouping key as a table cell: a float as short as it reads (``p`` 2, not 2.0)."""
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def steps_text(value: int) -> str:
@@ -123,7 +130,7 @@ def diagnostics_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "varian
         cells = [f"{group[column].mean():.3g}" for column in ("q0", "mc0", "action_gap")]
         lines.append(
             "| "
-            + " | ".join(map(str, keys))
+            + " | ".join(map(key_text, keys))
             + f" | {len(group)} | {mean_ci(group['mc_return'])} | {iqm(group['mc_return']):.4g} | {per_seed} | "
             + " | ".join(cells)
             + " |"

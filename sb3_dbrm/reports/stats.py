@@ -262,7 +262,9 @@ def performance_profile(
     return _stratified_bootstrap(above, [_clean(scores)], n_resamples, CONFIDENCE, seed)
 
 
-def _permutation_p(data: tuple[np.ndarray, ...], statistic: Callable, kind: str, seed: int) -> tuple[float, int]:
+def _permutation_p(
+    data: tuple[np.ndarray, ...], statistic: Callable, kind: str, seed: int, alternative: str = "two-sided"
+) -> tuple[float, int]:
     # scipy enumerates every permutation when there are at most n_resamples of them
     result = stats.permutation_test(
         data,
@@ -270,23 +272,26 @@ def _permutation_p(data: tuple[np.ndarray, ...], statistic: Callable, kind: str,
         permutation_type=kind,
         vectorized=True,
         n_resamples=PERMUTATIONS,
-        alternative="two-sided",
+        alternative=alternative,
         rng=np.random.default_rng(seed),
     )
     return float(result.pvalue), int(result.null_distribution.size)
 
 
-def permutation_test(a: ArrayLike, b: ArrayLike, delta: float = 0.0, seed: int = 0) -> PermutationResult:
+def permutation_test(
+    a: ArrayLike, b: ArrayLike, delta: float = 0.0, seed: int = 0, alternative: str = "two-sided"
+) -> PermutationResult:
     """
-    Two-sided permutation test of H0: mean(a) - mean(b) = ``delta`` (the runs of ``a - delta`` and ``b`` exchangeable),
+    Permutation test of H0: mean(a) - mean(b) = ``delta`` (the runs of ``a - delta`` and ``b`` exchangeable),
     on the difference of means. Exact (every split of the pooled runs into groups of the two sizes) when there are at
     most :data:`PERMUTATIONS` splits, else :data:`PERMUTATIONS` random ones. The two-sided p-value is twice the
     smaller one-sided one, at most 1 (``scipy.stats.permutation_test``).
 
     :param a: one value per run of the first group
     :param b: one value per run of the second group
-    :param delta: the difference under the null hypothesis (a non-inferiority test: ``-margin``)
+    :param delta: the difference under the null hypothesis
     :param seed: seed of the random permutations
+    :param alternative: ``two-sided``, ``greater`` (H1: the difference above ``delta``) or ``less``
     :return: the test's outcome (NaN p-value when a group has fewer than two runs)
     """
     x, y = _clean(a)[:, 0], _clean(b)[:, 0]
@@ -294,25 +299,27 @@ def permutation_test(a: ArrayLike, b: ArrayLike, delta: float = 0.0, seed: int =
         statistic = float(x.mean() - y.mean()) if len(x) and len(y) else float("nan")
         return PermutationResult(statistic, float("nan"), True, 0)
     count = comb(len(x) + len(y), len(x))
-    p_value, size = _permutation_p((x - delta, y), _mean_difference, "independent", seed)
+    p_value, size = _permutation_p((x - delta, y), _mean_difference, "independent", seed, alternative)
     return PermutationResult(float(x.mean() - y.mean()), p_value, count <= PERMUTATIONS, size)
 
 
-def sign_flip_test(values: ArrayLike, bound: float, seed: int = 0) -> PermutationResult:
+def sign_flip_test(values: ArrayLike, bound: float, seed: int = 0, alternative: str = "two-sided") -> PermutationResult:
     """
-    Two-sided one-sample permutation test of H0: the values are symmetric about ``bound``, on their mean: the null
+    One-sample permutation test of H0: the values are symmetric about ``bound``, on their mean: the null
     distribution flips the sign of each ``value - bound``. Exact when ``2 ** n`` is at most :data:`PERMUTATIONS`.
+    Paired runs: the per-pair differences against 0.
 
     :param values: one value per run
     :param bound: the value under the null hypothesis
     :param seed: seed of the random sign flips
+    :param alternative: ``two-sided``, ``greater`` (H1: the mean above ``bound``) or ``less``
     :return: the test's outcome; ``statistic`` is ``mean(values) - bound`` (NaN p-value for fewer than two runs)
     """
     x = _clean(values)[:, 0]
     if len(x) < 2:
         return PermutationResult(float(x.mean() - bound) if len(x) else float("nan"), float("nan"), True, 0)
     count = 2 ** len(x)
-    p_value, size = _permutation_p((x - bound,), lambda z, axis=-1: np.mean(z, axis=axis), "samples", seed)
+    p_value, size = _permutation_p((x - bound,), lambda z, axis=-1: np.mean(z, axis=axis), "samples", seed, alternative)
     return PermutationResult(float(x.mean() - bound), p_value, count <= PERMUTATIONS, size)
 
 

@@ -6,20 +6,38 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
+from sb3_dbrm.reports.claims import (
+    ALPHA,
+    CAPS,
+    PLAN_DATE,
+    Verdict,
+    all_of,
+    below,
+    claims_frame,
+    decide,
+    equivalent,
+    greater,
+    not_worse,
+    power_frame,
+)
 from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
+from sb3_dbrm.reports.margins import PRIMARY_FRACTION
+from sb3_dbrm.reports.power import POWER, power_markdown
 from sb3_dbrm.reports.sections import (
     BREAKDOWN,
-    MARGINS,
     TITLES,
     Section,
     diagnostics_table,
     final_rows,
+    key_text,
     steps_text,
 )
 from sb3_dbrm.reports.stats import mean_ci
+from sb3_dbrm.reports.verdict_tables import claims_markdown, evidence_markdown, sensitivity_markdown
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
+ONLINE, OFFLINE = CAPS["on-policy"], CAPS["off-policy"]  # the caps of the power rule, per experiment
+POWER_FILE, CLAIMS_FILE = "power.csv", "claims.csv"
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
 
 
@@ -41,14 +59,14 @@ def final_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "algo")) -> s
         keys = key if isinstance(key, tuple) else (key,)
         returns, residual = mean_ci(group["mc_return"]), mean_ci(group["bellman_residual"])
         residual_text = f"{residual.mean:.3g} [{residual.low:.3g}, {residual.high:.3g}]"
-        lines.append("| " + " | ".join(map(str, keys)) + f" | {len(group)} | {returns} | {residual_text} |")
+        lines.append("| " + " | ".join(map(key_text, keys)) + f" | {len(group)} | {returns} | {residual_text} |")
     return "\n".join(lines) + "\n"
 
 
 def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.1: DQN vs DBRM, each collecting its own data."""
     learning_figure(frame, out / "fig4_1_onpolicy.png", envs=_envs(frame), rows=LEARNING_ROWS, title="On-policy (Fig. 4.1)")
-    claims = []
+    claims: list = []
     if "CartPole-v1" in frame["env"].values:
         claims.append(
             greater(
@@ -56,6 +74,8 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
                 _finals(frame, env="CartPole-v1", algo="dbrm"),
                 _finals(frame, env="CartPole-v1", algo="dqn"),
                 ("DBRM", "DQN"),
+                env="CartPole-v1",
+                cap=ONLINE,
             )
         )
     for env in ("Acrobot-v1", "MountainCar-v0"):
@@ -65,8 +85,9 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
                     f"DBRM compares favorably to Q-learning on {env} on-policy",
                     _finals(frame, env=env, algo="dbrm"),
                     _finals(frame, env=env, algo="dqn"),
-                    MARGINS[env],
                     ("DBRM", "DQN"),
+                    env=env,
+                    cap=ONLINE,
                     learns=BREAKDOWN[env],
                 )
             )
@@ -76,6 +97,8 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
             _finals(frame, "bellman_residual", env=env, algo="dqn"),
             _finals(frame, "bellman_residual", env=env, algo="dbrm"),
             ("DQN", "DBRM"),
+            log=True,
+            cap=ONLINE,
         )
         for env in _envs(frame)
     ]
@@ -104,11 +127,14 @@ def noise_section(frame: pd.DataFrame, out: Path) -> Section:
         finals = final_rows(frame[frame["algo"] == algo]).pivot_table(index="seed", columns="noise_level", values="mc_return")
         return (finals[low] - finals[high]).dropna().to_numpy()
 
+    env = _envs(frame)[0]
     claim = greater(
         f"DBRM degrades with noise faster than Q-learning (MountainCar, noise {low:g} to {high:g})",
         drops("dbrm"),
         drops("dqn"),
         ("DBRM's drop", "DQN's drop"),
+        env=env,
+        cap=ONLINE,
     )
     return Section(TITLES["noise"], "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
 
@@ -131,7 +157,7 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
         rows=LEARNING_ROWS,
         title=f"Off-policy, one {collector} dataset per seed (Fig. 4.3; x: gradient steps)",
     )
-    claims = []
+    claims: list = []
     if "Acrobot-v1" in frame["env"].values:
         claims.append(
             below(
@@ -139,9 +165,12 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
                 _finals(frame, env="Acrobot-v1", algo="dbrm"),
                 BREAKDOWN["Acrobot-v1"],
                 "DBRM off-policy",
+                env="Acrobot-v1",
+                cap=OFFLINE,
             )
         )
     if onpolicy is not None:
+        # on- and off-policy runs of a seed share no data (the datasets' collectors are runs of their own), so unpaired
         for env in ("CartPole-v1", "MountainCar-v0"):
             if env in frame["env"].values and env in onpolicy["env"].values:
                 claims.append(
@@ -150,22 +179,29 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
                         _finals(onpolicy, env=env, algo="dbrm"),
                         _finals(frame, env=env, algo="dbrm"),
                         ("on-policy", "off-policy"),
+                        env=env,
+                        cap=OFFLINE,
                     )
                 )
         parts = [
-            not_worse(
+            equivalent(
                 env,
                 _finals(frame, env=env, algo="dqn"),
                 _finals(onpolicy, env=env, algo="dqn"),
-                MARGINS[env],
                 ("off-policy DQN", "on-policy DQN"),
+                env=env,
+                cap=OFFLINE,
                 learns=BREAKDOWN.get(env),
             )
             for env in _envs(frame)
             if env in onpolicy["env"].values
         ]
         claims.append(
-            all_of("Q-learning is not sensitive to off-policy data", parts, "off-policy as good as on-policy, every env")
+            all_of(
+                "Q-learning is not sensitive to off-policy data",
+                parts,
+                "off-policy the same as on-policy within the margin (equivalence), every env",
+            )
         )
     return Section(TITLES["offline"], "fig4_3_offline.png", final_table(frame), claims)
 
@@ -257,19 +293,29 @@ def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
         rows=LEARNING_ROWS,
         title="p-norm DBRM off-policy on the exploration buffer (Fig. 4.5, B.1; x: gradient steps)",
     )
-    claims = []
+    claims: list = []
     ps = sorted(frame["p"].unique())
     if "Acrobot-v1" in frame["env"].values and 2 in ps and len(ps) > 1:
         top = ps[-1]
-        p2 = _finals(frame, env="Acrobot-v1", p=2)
+        # the p of a seed train on the same buffer from the same initialization: paired by seed
+        by_seed = final_rows(frame[frame["env"] == "Acrobot-v1"]).pivot_table(index="seed", columns="p", values="mc_return")
+        p2 = by_seed[2].to_numpy()
         claims.append(
             all_of(
                 f"p = {top:g} learns Acrobot off-policy where p = 2 fails",
                 [
-                    greater(f"p = {top:g} above p = 2", _finals(frame, env="Acrobot-v1", p=top), p2, (f"p={top:g}", "p=2")),
-                    below("p = 2 fails", p2, BREAKDOWN["Acrobot-v1"], "p=2"),
+                    greater(
+                        f"p = {top:g} above p = 2",
+                        by_seed[top].to_numpy(),
+                        p2,
+                        (f"p={top:g}", "p=2"),
+                        env="Acrobot-v1",
+                        cap=OFFLINE,
+                        paired=True,
+                    ),
+                    below("p = 2 fails", p2, BREAKDOWN["Acrobot-v1"], "p=2", env="Acrobot-v1", cap=OFFLINE),
                 ],
-                f"p = {top:g} significantly above p = 2, and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
+                f"p = {top:g} significantly above p = 2 (paired by seed), and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
             )
         )
     finals = final_rows(frame)
@@ -291,18 +337,25 @@ def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Se
     """
     residual_drift_figure(drift, out / "figB_2_drift.png", title=f"Residual drift, {env} (Fig. B.2)")
     per_seed = drift.assign(abs_delta=drift["delta"].abs()).groupby(["seed", "kind"])["abs_delta"].mean().unstack()
-    claims = [
+    # a seed's residuals (a)-(d) are of the same two agents: paired by seed
+    claims: list = [
         greater(
             "The off-policy agent reaches smaller residuals than the on-policy one (|δ(b)| > |δ(a)|)",
-            per_seed["b"],
-            per_seed["a"],
+            per_seed["b"].to_numpy(),
+            per_seed["a"].to_numpy(),
             ("|δ(b)|", "|δ(a)|"),
+            log=True,
+            paired=True,
+            cap=OFFLINE,
         ),
         greater(
             "The off-policy agent's small residual relies on residual drift (|δ(c)| > |δ(a)|)",
-            per_seed["c"],
-            per_seed["a"],
+            per_seed["c"].to_numpy(),
+            per_seed["a"].to_numpy(),
             ("|δ(c)|", "|δ(a)|"),
+            log=True,
+            paired=True,
+            cap=OFFLINE,
         ),
     ]
     lines = ["| kind | mean \\|δ\\| over seeds [95% CI] |", "|---|---|"]
@@ -315,29 +368,58 @@ def _envs(frame: pd.DataFrame) -> list[str]:
     return [env for env in ENVS if env in present] + sorted(present - set(ENVS))
 
 
+ANALYSIS = (
+    "Verdicts by the rules of [docs/statistics.md](../../docs/statistics.md) ({date}): each family's one-sided tests "
+    "Holm-corrected at α = {alpha:g}, margins {fraction:.0%} of each env's span from random play to the best known "
+    "return, equivalence and non-inferiority named as such, paired tests where arms share a seed's dataset or agents, "
+    "and the power rule's n from these runs' own variance. The runs committed in `results/` by 2026-12-18 were made "
+    "before those rules: for them this is a **re-analysis of existing runs, not pre-registered**; the runs the power "
+    "rule sizes come after it."
+)
+
+
 def write_report(sections: list[Section], path: str | os.PathLike, header: str) -> list[Verdict]:
     """
-    Write ``REPORT.md``: the header, each section's figure and tables, then every claim with its verdict.
+    Write ``REPORT.md``: the header, every claim decided together (:func:`~sb3_dbrm.reports.claims.decide`) in the
+    claims' table with its evidence, the sensitivity and power tables, then each section's figure and tables; and the
+    power table as ``power.csv`` and the verdicts as ``claims.csv`` beside it.
 
     :param sections: the experiments' sections, in order; one whose ``progress`` is set (its runs not all done)
-        gets a row saying so in the claims' table instead of verdicts
+        gets a row saying so in the claims' table instead of verdicts; the others get their ``verdicts``
     :param path: the Markdown file to write
     :param header: text before the sections (profile, command, run lengths, time)
-    :return: every claim, in order (none of the incomplete sections)
+    :return: every claim's verdict, in order (none of the incomplete sections)
     """
-    claims = [claim for section in sections for claim in section.claims]
-    lines = [header, "## Claims", "", "| claim | verdict | rule | evidence |", "|---|---|---|---|"]
+    complete = [section for section in sections if section.progress is None]
+    items = [claim for section in complete for claim in section.claims]
+    verdicts = decide(items)
+    start = 0
+    for section in complete:
+        section.verdicts, start = verdicts[start : start + len(section.claims)], start + len(section.claims)
+    analysis = ANALYSIS.format(date=PLAN_DATE, alpha=ALPHA, fraction=PRIMARY_FRACTION)
+    lines = [header, "## Claims", "", analysis, "", claims_markdown(verdicts).rstrip("\n")]
     for section in sections:
-        rows = [(claim.claim, claim.verdict, claim.rule, claim.evidence) for claim in section.claims]
         if section.progress is not None:  # its claims are not judged on part of its runs
-            rows = [(f"{section.title}: its claims", section.progress, "verdicts once every run is done", "")]
-        for cells in rows:
-            lines.append("| {} | **{}** | {} | {} |".format(*(text.replace("|", "\\|") for text in cells)))
-    lines.append("")
+            pending = f"**{section.progress}**: verdicts once every run is done"
+            lines.append(f"| {section.title}: its claims | | | | | | | | {pending} |")
+    lines += ["", "### Evidence", "", evidence_markdown(verdicts)]
+    lines += ["### Sensitivity to the margin", "", sensitivity_markdown(items)]
+    frame = power_frame(verdicts)
+    frame.to_csv(Path(path).parent / POWER_FILE, index=False, float_format="%.6g")
+    titles = [section.title for section in complete for _ in section.claims]
+    claims_frame(verdicts, titles).to_csv(Path(path).parent / CLAIMS_FILE, index=False, float_format="%.6g")
+    lines += [
+        "### Power: the runs per group each claim needs",
+        "",
+        f"From these runs' variance (the pilot), the n per group at which each hypothesis's tests have "
+        f"{POWER:.0%} power at its margin, at its family's Bonferroni level (also in `{POWER_FILE}`):",
+        "",
+        power_markdown(frame),
+    ]
     for section in sections:
         lines += [f"## {section.title}", ""]
         if section.figure:
             lines += [f"![{section.title}]({section.figure})", ""]
         lines += [section.markdown, ""]
     Path(path).write_text("\n".join(lines))
-    return claims
+    return verdicts
