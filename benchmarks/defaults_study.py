@@ -259,7 +259,8 @@ def report(args: argparse.Namespace) -> None:
             "## Confirmation on held-out seeds, with the SB3 class (rule 4)",
             "",
             '`python benchmarks/defaults_study.py confirm --workers 2`: `DBRM("MlpPolicy", env, seed=s).learn(steps)` '
-            "with the winner's settings (the class defaults while it ran), seeds 100 to 109, which no study run "
+            f"with the winner's settings (the class defaults while it ran), seeds {CONFIRM_SEEDS[0]} to {CONFIRM_SEEDS[-1]} "
+            f"planned ({confirm_frame['seed'].nunique()} of them run), which no study run "
             f"used; 20 greedy episodes each (seed 10 000 + s); {cpus}. "
             "Rule 4's bar: at least 9 of the 10 Acrobot-v1 runs at -150 or more.",
             "",

@@ -157,9 +157,15 @@ def takes_winner(summary: pd.DataFrame, algo: str, winner: str) -> tuple[bool, s
 
 
 def confirm_lines(confirm_frame: pd.DataFrame) -> list[str]:
-    """The confirmation table (rule 4): per settings and env, the held-out seeds' scores and the bar."""
+    """
+    The confirmation table (rule 4): per settings and env, the held-out seeds' scores (in seed order, the seeds named in
+    the header from the data) and the median training time of a run.
+    """
+    seeds = sorted(confirm_frame["seed"].unique())
+    contiguous = seeds == list(range(seeds[0], seeds[-1] + 1)) if seeds else False
+    listed = f"{seeds[0]} to {seeds[-1]}" if contiguous and len(seeds) > 2 else ", ".join(map(str, seeds))
     lines = [
-        "| settings | env (steps) | n | IQM [95% CI] | mean | learned | each seed (100 to 109) | train s / run |",
+        f"| settings | env (steps) | n | IQM [95% CI] | mean | learned | each seed ({listed}) | train s / run (median) |",
         "|---|---|---:|---|---:|---:|---|---:|",
     ]
     for (settings, env), group in confirm_frame.groupby(["settings", "env"], sort=False):
@@ -168,10 +174,10 @@ def confirm_lines(confirm_frame: pd.DataFrame) -> list[str]:
         learned = int((group["score"] >= LEARNED[env]).sum())
         # "defaults" rows were run at the class defaults of their day: the study's winner, `dueling_explore`
         name = "`dueling_explore` (`**DUELING_EXPLORE_HYPERPARAMS`)" if settings == "defaults" else "thesis"
-        seeds = ", ".join(f"{value:.0f}" for value in group["score"])
+        scores = ", ".join(f"{value:.0f}" for value in group["score"])
         lines.append(
             f"| {name} | {env} ({BUDGETS[env] // 1000}k) | {len(group)} | {estimate.value:.1f} "
             f"[{estimate.low:.1f}, {estimate.high:.1f}] | {group['score'].mean():.1f} | {learned}/{len(group)} | "
-            f"{seeds} | {group['train_seconds'].median():.0f} |"
+            f"{scores} | {group['train_seconds'].median():.0f} |"
         )
     return lines

@@ -25,7 +25,12 @@ from sb3_dbrm.reports.stats import mean_ci
 
 THESIS = Path("results/thesis")
 DEFAULTS = Path("results/defaults")
-FILES = (Path("README.md"), Path("docs/results/thesis.md"))
+FILES = (
+    Path("README.md"),
+    Path("docs/results/thesis.md"),
+    Path("docs/modules/dbrm.md"),
+    Path("docs/modules/pnorm_dbrm.md"),
+)
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
 ARMS = {"dqn": "DQN", "dbrm": "DBRM", "dsbrm": "DSBRM"}
 BLOCK = re.compile(r"<!-- quoted:(?P<name>[\w-]+):start -->\n(?P<body>.*?)<!-- quoted:(?P=name):end -->", re.DOTALL)
