@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_dbrm.reports.claims import CAPS, INCONCLUSIVE, Claim, Verdict, all_of, greater, not_worse
-from sb3_dbrm.reports.figures import curve_with_ci
+from sb3_dbrm.reports.figures import RETURN_RANGES, curve_with_ci, whole_range
 from sb3_dbrm.reports.stats import mean_ci
 
 ALGOS = {"dqn": "DQN", "dbrm": "DBRM", "dsbrm": "DSBRM"}
@@ -177,11 +177,17 @@ def double_sampling_figure(frame: pd.DataFrame, bias: pd.DataFrame, path: str | 
             ax.grid(alpha=0.3)
             if row == 0:
                 ax.set_title(env)
+                if env in RETURN_RANGES:
+                    whole_range(ax, finals[finals["env"] == env], column, RETURN_RANGES[env])
             else:  # from 0 (deterministic) over orders of magnitude: linear below 1e-4, logarithmic above
                 ax.set_yscale("symlog", linthresh=1e-4)
                 ax.set_xlabel("noise level")
     axes[0][0].legend(fontsize="small")
-    fig.suptitle("Noise sweep with double sampling (ours): final returns and the bias term of each final model")
+    seeds = finals["seed"].nunique()
+    fig.suptitle(
+        f"Noise sweep with double sampling (ours): final returns and the bias term of each final model, {seeds} seeds, "
+        "mean [95% CI]"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

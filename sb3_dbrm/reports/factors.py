@@ -196,7 +196,12 @@ def changes_markdown(changes: dict[str, dict[str, dict[str, list[tuple[str | Non
 def factors_figure(frame: pd.DataFrame, path: str | Path, title: str = "Factor study (beyond the thesis)") -> None:
     """Learning curves of every variant, one column per env: return, terminated episodes, L_D(f; f)."""
     envs = sorted(frame["env"].unique())
-    learning_figure(frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title=title)
+    seeds = frame["seed"].nunique()
+    title = f"{title}: {seeds} seeds per line, mean [95% CI]"
+    # a dozen variants: the per-seed lines would hide the means (the diagnostics tables give each seed's successes)
+    learning_figure(
+        frame, path, envs=envs, rows=FACTOR_ROWS, hue="variant", title=title, per_seed=(), xlabel="environment steps"
+    )
 
 
 def factors_section(

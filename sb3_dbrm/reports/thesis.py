@@ -20,7 +20,7 @@ from sb3_dbrm.reports.claims import (
     not_worse,
     power_frame,
 )
-from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
+from sb3_dbrm.reports.figures import RETURN_RANGES, learning_figure, residual_drift_figure
 from sb3_dbrm.reports.margins import PRIMARY_FRACTION
 from sb3_dbrm.reports.power import POWER, power_markdown
 from sb3_dbrm.reports.sections import (
@@ -39,6 +39,13 @@ ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
 ONLINE, OFFLINE = CAPS["on-policy"], CAPS["off-policy"]  # the caps of the power rule, per experiment
 POWER_FILE, CLAIMS_FILE = "power.csv", "claims.csv"
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
+# DQN's Huber TD loss and DBRM's mean δ² are different objectives: each run's over its first value, never on one axis
+# as if comparable; L_D(f; f) is mean δ² for every arm
+OWN_LOSS_ROWS = (
+    ("mc_return", "MC return"),
+    ("loss", "training loss, each arm's own"),
+    ("bellman_residual", "L_D(f; f), mean δ², any arm"),
+)
 
 
 def _finals(frame: pd.DataFrame, column: str = "mc_return", **where: object) -> np.ndarray:
@@ -65,7 +72,16 @@ def final_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "algo")) -> s
 
 def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.1: DQN vs DBRM, each collecting its own data."""
-    learning_figure(frame, out / "fig4_1_onpolicy.png", envs=_envs(frame), rows=LEARNING_ROWS, title="On-policy (Fig. 4.1)")
+    title = f"On-policy (Fig. 4.1): {what_ran(frame)}"
+    learning_figure(
+        frame,
+        out / "fig4_1_onpolicy.png",
+        envs=_envs(frame),
+        rows=OWN_LOSS_ROWS,
+        normalized_rows=("loss",),
+        title=title,
+        xlabel="environment steps",
+    )
     claims: list = []
     if "CartPole-v1" in frame["env"].values:
         claims.append(
@@ -111,13 +127,17 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
 def noise_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.2: MountainCar at several noise levels."""
     by_algo = frame.assign(env=frame["algo"])  # one column per algorithm, one line per noise level
+    algos = sorted(frame["algo"].unique())
+    bounds = RETURN_RANGES.get(_envs(frame)[0])
     learning_figure(
         by_algo,
         out / "fig4_2_noise.png",
         hue="noise_level",
-        envs=sorted(frame["algo"].unique()),
+        envs=algos,
         rows=LEARNING_ROWS[:1] + LEARNING_ROWS[2:],
-        title=f"{', '.join(_envs(frame))} with action noise (Fig. 4.2)",
+        title=f"{', '.join(_envs(frame))} with action noise (Fig. 4.2): {what_ran(frame)}",
+        xlabel="environment steps",
+        ranges={algo: bounds for algo in algos} if bounds else {},
     )
     levels = sorted(frame["noise_level"].unique())
     low, high = levels[0], levels[-1]
@@ -154,8 +174,10 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
         out / "fig4_3_offline.png",
         envs=_envs(frame),
         x="timestep",
-        rows=LEARNING_ROWS,
-        title=f"Off-policy, one {collector} dataset per seed (Fig. 4.3; x: gradient steps)",
+        rows=OWN_LOSS_ROWS,
+        normalized_rows=("loss",),
+        xlabel="gradient steps",
+        title=f"Off-policy, one {collector} dataset per seed (Fig. 4.3): {what_ran(frame, 'gradient steps')}",
     )
     claims: list = []
     if "Acrobot-v1" in frame["env"].values:
@@ -285,13 +307,20 @@ def per_seed_table(frame: pd.DataFrame, env: str, by: str = "p") -> str:
 
 def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.5 / B.1: PNormDBRM with several p on the exploration buffer."""
+    longest = int(frame["timestep"].max())
+    figure = "Fig. B.1's length" if longest == THESIS_PNORM_UPDATES else f"Fig. B.1: {steps_text(THESIS_PNORM_UPDATES)}"
     learning_figure(
         frame,
         out / "fig4_5_pnorm.png",
         hue="p",
         envs=_envs(frame),
-        rows=LEARNING_ROWS,
-        title="p-norm DBRM off-policy on the exploration buffer (Fig. 4.5, B.1; x: gradient steps)",
+        # each p minimizes its own objective: its training loss over its first value, not on one axis with the others';
+        # L_D(f; f) is mean δ² for every p
+        rows=(LEARNING_ROWS[0], ("loss", "training loss, each p's own"), ("bellman_residual", "L_D(f; f), mean δ², any p")),
+        normalized_rows=("loss",),
+        xlabel="gradient steps",
+        title=f"p-norm DBRM off-policy on the exploration buffer: {what_ran(frame, 'gradient steps')}\n({figure}; the "
+        f"thesis's Fig. 4.5 trains p = 10 on to {steps_text(THESIS_LONG_UPDATES)})",
     )
     claims: list = []
     ps = sorted(frame["p"].unique())
@@ -335,7 +364,10 @@ def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Se
     :param env: the env the agents were trained on, as the figure names it
     :return: the section
     """
-    residual_drift_figure(drift, out / "figB_2_drift.png", title=f"Residual drift, {env} (Fig. B.2)")
+    restarts = drift["restart"].nunique()
+    seeds = f"{drift['seed'].nunique()} seeds × " if "seed" in drift.columns else ""
+    title = f"Residual drift, {env} (Fig. B.2): {seeds}{restarts} restarts, mean [95% CI]"
+    residual_drift_figure(drift, out / "figB_2_drift.png", title=title)
     per_seed = drift.assign(abs_delta=drift["delta"].abs()).groupby(["seed", "kind"])["abs_delta"].mean().unstack()
     # a seed's residuals (a)-(d) are of the same two agents: paired by seed
     claims: list = [
@@ -361,6 +393,27 @@ def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Se
     lines = ["| kind | mean \\|δ\\| over seeds [95% CI] |", "|---|---|"]
     lines += [f"| δ({kind}) | {mean_ci(per_seed[kind])} |" for kind in per_seed.columns]
     return Section(TITLES["drift"], "figB_2_drift.png", "\n".join(lines) + "\n", claims)
+
+
+def what_ran(frame: pd.DataFrame, unit: str = "steps") -> str:
+    """
+    What a figure's runs were, from the data: the seeds per line and each env's run length.
+
+    :param frame: tidy results
+    :param unit: what the horizontal axis counts
+    :return: e.g. ``10 seeds per line (faint: each); 30 000 steps on CartPole-v1; 60 000 steps on Acrobot-v1,
+        MountainCar-v0``
+    """
+    finals = final_rows(frame)
+    lengths = finals.groupby("env")["timestep"].max()
+    by_length: dict[int, list[str]] = {}
+    for env in _envs(frame):
+        by_length.setdefault(int(lengths[env]), []).append(env)
+    if len(by_length) == 1:
+        steps = [f"{steps_text(next(iter(by_length)))} {unit}"]
+    else:
+        steps = [f"{steps_text(length)} {unit} on {', '.join(envs)}" for length, envs in by_length.items()]
+    return "; ".join([f"{finals['seed'].nunique()} seeds per line (faint: each)", *steps])
 
 
 def _envs(frame: pd.DataFrame) -> list[str]:
