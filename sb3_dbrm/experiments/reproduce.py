@@ -220,6 +220,6 @@ def main(argv: list[str] | None = None) -> int:
     for section in sections:
         if section.progress is not None:
             print(f"{section.progress:>15}: {section.title} (no verdicts yet)")
-        for claim in section.claims:
-            print(f"{claim.verdict:>15}: {claim.claim} ({claim.evidence})")
+        for claim in section.verdicts:
+            print(f"{claim.verdict:>15}: {claim.claim} ({claim.label}; {claim.evidence})")
     return 0

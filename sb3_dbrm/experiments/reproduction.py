@@ -150,7 +150,7 @@ class Reproduction(ReproductionRuns):
             return incomplete_section(TITLES["noise"], n_known, len(keys), detail, unit="bias terms")
         section = thesis.noise_section(mountaincar, self.out)
         section.markdown += double_sampling_markdown(frame, bias, self.out)
-        section.claims += double_sampling_claims(frame, thesis.MARGINS, thesis.BREAKDOWN)
+        section.claims += double_sampling_claims(frame, thesis.BREAKDOWN)
         return section
 
     def bias_terms(self, frame: pd.DataFrame) -> pd.DataFrame | None:

@@ -8,7 +8,6 @@ the bias term each trained model's f carries on its env, measured by the determi
 at states the model's greedy policy visits).
 """
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +18,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import INCONCLUSIVE, Verdict, all_of, greater, not_worse
-from sb3_dbrm.reports.figures import curve_with_ci
+from sb3_dbrm.reports.claims import CAPS, INCONCLUSIVE, Claim, Verdict, all_of, greater, not_worse
+from sb3_dbrm.reports.figures import RETURN_RANGES, curve_with_ci, whole_range
 from sb3_dbrm.reports.sections import Q_LEARNING_ARMS, q_learning_arm
 from sb3_dbrm.reports.stats import mean_ci
 
@@ -80,34 +79,36 @@ def _drops(finals: pd.DataFrame, env: str, algo: str, low: float, high: float) -
     return (table[low] - table[high]).dropna().to_numpy()
 
 
-def double_sampling_claims(frame: pd.DataFrame, margins: dict[str, float], breakdown: dict[str, float]) -> list[Verdict]:
+def double_sampling_claims(frame: pd.DataFrame, breakdown: dict[str, float]) -> list[Claim | Verdict]:
     """
-    Our claims: DSBRM degrades no faster than Q-learning, and DBRM degrades faster than DSBRM.
+    Our claims (the family ``ours``): DSBRM degrades no faster than Q-learning (non-inferiority of minus the drop, the
+    env's margin), and DBRM degrades faster than DSBRM (superiority).
 
     Judged on each env where both compared arms learn at the lowest noise level (mean final return above the
     env's breakdown threshold): a drop needs something to drop from. An env where one does not learn is named in
-    the evidence and left out; with no env left the claim is inconclusive.
+    the evidence and left out; with no env left the claim is inconclusive. Each arm collects its own data: the arms'
+    drops are not paired (each drop pairs one arm's runs of a seed at the two noise levels).
 
     :param frame: tidy results of the noise sweeps (``algo`` among dqn, dbrm, dsbrm; several ``noise_level`` s)
-    :param margins: per env, the largest extra drop still counted as "no faster" (the thesis claims' margins)
     :param breakdown: per env, the mean final return a learning agent exceeds
-    :return: the two verdicts
+    :return: the two claims, undecided (or decided inconclusive where no env is left)
     """
     finals = _finals(frame)
     levels = sorted(finals["noise_level"].unique())
     low, high = levels[0], levels[-1]
     q, q_name = q_learning_arm(frame)
-    claims = []
+    options = {"family": "ours", "cap": CAPS["on-policy"]}
+    claims: list[Claim | Verdict] = []
     for claim, (a, b), judge in (
         (
-            "DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
+            "(ours) DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
             ("dsbrm", q),
-            lambda env, x, y: not_worse(env, -x, -y, margins[env], ("minus DSBRM's drop", f"minus {q_name}'s drop")),
+            lambda env, x, y: not_worse(env, -x, -y, ("minus DSBRM's drop", f"minus {q_name}'s drop"), env=env, **options),
         ),
         (
             "(ours) DBRM degrades with noise faster than DSBRM",
             ("dbrm", "dsbrm"),
-            lambda env, x, y: greater(env, x, y, ("DBRM's drop", "DSBRM's drop")),
+            lambda env, x, y: greater(env, x, y, ("DBRM's drop", "DSBRM's drop"), env=env, **options),
         ),
     ):
         parts, skipped = [], []
@@ -120,10 +121,11 @@ def double_sampling_claims(frame: pd.DataFrame, margins: dict[str, float], break
                 continue
             parts.append(judge(env, _drops(finals, env, a, low, high), _drops(finals, env, b, low, high)))
         rule = f"on every env where both learn at noise {low:g}, noise {low:g} to {high:g}"
-        verdict = all_of(claim, parts, rule) if parts else Verdict(claim, rule, INCONCLUSIVE, "no env where both learn")
-        if skipped:
-            verdict = replace(verdict, evidence=verdict.evidence + "; left out: " + "; ".join(skipped))
-        claims.append(verdict)
+        note = "; left out: " + "; ".join(skipped) if skipped else ""
+        if parts:
+            claims.append(all_of(claim, parts, rule, note))
+        else:
+            claims.append(Verdict(claim, rule, INCONCLUSIVE, "no env where both learn" + note))
     return claims
 
 
@@ -177,11 +179,17 @@ def double_sampling_figure(frame: pd.DataFrame, bias: pd.DataFrame, path: str | 
             ax.grid(alpha=0.3)
             if row == 0:
                 ax.set_title(env)
+                if env in RETURN_RANGES:
+                    whole_range(ax, finals[finals["env"] == env], column, RETURN_RANGES[env])
             else:  # from 0 (deterministic) over orders of magnitude: linear below 1e-4, logarithmic above
                 ax.set_yscale("symlog", linthresh=1e-4)
                 ax.set_xlabel("noise level")
     axes[0][0].legend(fontsize="small")
-    fig.suptitle("Noise sweep with double sampling (ours): final returns and the bias term of each final model")
+    seeds = finals["seed"].nunique()
+    fig.suptitle(
+        f"Noise sweep with double sampling (ours): final returns and the bias term of each final model, {seeds} seeds, "
+        "mean [95% CI]"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

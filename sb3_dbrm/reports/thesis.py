@@ -6,22 +6,47 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_dbrm.reports.claims import Verdict, all_of, below, greater, not_worse
-from sb3_dbrm.reports.figures import learning_figure, residual_drift_figure
+from sb3_dbrm.reports.claims import (
+    ALPHA,
+    CAPS,
+    PLAN_DATE,
+    Verdict,
+    all_of,
+    below,
+    claims_frame,
+    decide,
+    equivalent,
+    greater,
+    not_worse,
+    power_frame,
+)
+from sb3_dbrm.reports.figures import RETURN_RANGES, learning_figure, residual_drift_figure
+from sb3_dbrm.reports.margins import PRIMARY_FRACTION
+from sb3_dbrm.reports.power import POWER, power_markdown
 from sb3_dbrm.reports.sections import (
     BREAKDOWN,
-    MARGINS,
     TITLES,
     Section,
     diagnostics_table,
     final_rows,
+    key_text,
     q_learning_arm,
     steps_text,
 )
 from sb3_dbrm.reports.stats import mean_ci
+from sb3_dbrm.reports.verdict_tables import claims_markdown, evidence_markdown, sensitivity_markdown
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
+ONLINE, OFFLINE = CAPS["on-policy"], CAPS["off-policy"]  # the caps of the power rule, per experiment
+POWER_FILE, CLAIMS_FILE = "power.csv", "claims.csv"
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
+# DQN's Huber TD loss and DBRM's mean δ² are different objectives: each run's over its first value, never on one axis
+# as if comparable; L_D(f; f) is mean δ² for every arm
+OWN_LOSS_ROWS = (
+    ("mc_return", "MC return"),
+    ("loss", "training loss, each arm's own"),
+    ("bellman_residual", "L_D(f; f), mean δ², any arm"),
+)
 
 
 def _finals(frame: pd.DataFrame, column: str = "mc_return", **where: object) -> np.ndarray:
@@ -42,14 +67,23 @@ def final_table(frame: pd.DataFrame, by: tuple[str, ...] = ("env", "algo")) -> s
         keys = key if isinstance(key, tuple) else (key,)
         returns, residual = mean_ci(group["mc_return"]), mean_ci(group["bellman_residual"])
         residual_text = f"{residual.mean:.3g} [{residual.low:.3g}, {residual.high:.3g}]"
-        lines.append("| " + " | ".join(map(str, keys)) + f" | {len(group)} | {returns} | {residual_text} |")
+        lines.append("| " + " | ".join(map(key_text, keys)) + f" | {len(group)} | {returns} | {residual_text} |")
     return "\n".join(lines) + "\n"
 
 
 def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.1: DQN vs DBRM, each collecting its own data."""
-    learning_figure(frame, out / "fig4_1_onpolicy.png", envs=_envs(frame), rows=LEARNING_ROWS, title="On-policy (Fig. 4.1)")
-    claims = []
+    title = f"On-policy (Fig. 4.1): {what_ran(frame)}"
+    learning_figure(
+        frame,
+        out / "fig4_1_onpolicy.png",
+        envs=_envs(frame),
+        rows=OWN_LOSS_ROWS,
+        normalized_rows=("loss",),
+        title=title,
+        xlabel="environment steps",
+    )
+    claims: list = []
     q, q_name = q_learning_arm(frame)
     if "CartPole-v1" in frame["env"].values:
         claims.append(
@@ -58,6 +92,8 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
                 _finals(frame, env="CartPole-v1", algo="dbrm"),
                 _finals(frame, env="CartPole-v1", algo=q),
                 ("DBRM", q_name),
+                env="CartPole-v1",
+                cap=ONLINE,
             )
         )
     for env in ("Acrobot-v1", "MountainCar-v0"):
@@ -67,8 +103,9 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
                     f"DBRM compares favorably to Q-learning on {env} on-policy",
                     _finals(frame, env=env, algo="dbrm"),
                     _finals(frame, env=env, algo=q),
-                    MARGINS[env],
                     ("DBRM", q_name),
+                    env=env,
+                    cap=ONLINE,
                     learns=BREAKDOWN[env],
                 )
             )
@@ -78,6 +115,8 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
             _finals(frame, "bellman_residual", env=env, algo=q),
             _finals(frame, "bellman_residual", env=env, algo="dbrm"),
             (q_name, "DBRM"),
+            log=True,
+            cap=ONLINE,
         )
         for env in _envs(frame)
     ]
@@ -90,13 +129,17 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
 def noise_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.2: MountainCar at several noise levels."""
     by_algo = frame.assign(env=frame["algo"])  # one column per algorithm, one line per noise level
+    algos = sorted(frame["algo"].unique())
+    bounds = RETURN_RANGES.get(_envs(frame)[0])
     learning_figure(
         by_algo,
         out / "fig4_2_noise.png",
         hue="noise_level",
-        envs=sorted(frame["algo"].unique()),
+        envs=algos,
         rows=LEARNING_ROWS[:1] + LEARNING_ROWS[2:],
-        title=f"{', '.join(_envs(frame))} with action noise (Fig. 4.2)",
+        title=f"{', '.join(_envs(frame))} with action noise (Fig. 4.2): {what_ran(frame)}",
+        xlabel="environment steps",
+        ranges={algo: bounds for algo in algos} if bounds else {},
     )
     levels = sorted(frame["noise_level"].unique())
     low, high = levels[0], levels[-1]
@@ -107,11 +150,14 @@ def noise_section(frame: pd.DataFrame, out: Path) -> Section:
         return (finals[low] - finals[high]).dropna().to_numpy()
 
     q, q_name = q_learning_arm(frame)
+    env = _envs(frame)[0]
     claim = greater(
         f"DBRM degrades with noise faster than Q-learning (MountainCar, noise {low:g} to {high:g})",
         drops("dbrm"),
         drops(q),
         ("DBRM's drop", f"{q_name}'s drop"),
+        env=env,
+        cap=ONLINE,
     )
     return Section(TITLES["noise"], "fig4_2_noise.png", final_table(frame, ("algo", "noise_level")), [claim])
 
@@ -131,10 +177,12 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
         out / "fig4_3_offline.png",
         envs=_envs(frame),
         x="timestep",
-        rows=LEARNING_ROWS,
-        title=f"Off-policy, one {collector} dataset per seed (Fig. 4.3; x: gradient steps)",
+        rows=OWN_LOSS_ROWS,
+        normalized_rows=("loss",),
+        xlabel="gradient steps",
+        title=f"Off-policy, one {collector} dataset per seed (Fig. 4.3): {what_ran(frame, 'gradient steps')}",
     )
-    claims = []
+    claims: list = []
     if "Acrobot-v1" in frame["env"].values:
         claims.append(
             below(
@@ -142,9 +190,12 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
                 _finals(frame, env="Acrobot-v1", algo="dbrm"),
                 BREAKDOWN["Acrobot-v1"],
                 "DBRM off-policy",
+                env="Acrobot-v1",
+                cap=OFFLINE,
             )
         )
     if onpolicy is not None:
+        # on- and off-policy runs of a seed share no data (the datasets' collectors are runs of their own), so unpaired
         for env in ("CartPole-v1", "MountainCar-v0"):
             if env in frame["env"].values and env in onpolicy["env"].values:
                 claims.append(
@@ -153,23 +204,30 @@ def offline_section(frame: pd.DataFrame, onpolicy: pd.DataFrame | None, out: Pat
                         _finals(onpolicy, env=env, algo="dbrm"),
                         _finals(frame, env=env, algo="dbrm"),
                         ("on-policy", "off-policy"),
+                        env=env,
+                        cap=OFFLINE,
                     )
                 )
         q, q_name = q_learning_arm(frame, onpolicy)
         parts = [
-            not_worse(
+            equivalent(
                 env,
                 _finals(frame, env=env, algo=q),
                 _finals(onpolicy, env=env, algo=q),
-                MARGINS[env],
                 (f"off-policy {q_name}", f"on-policy {q_name}"),
+                env=env,
+                cap=OFFLINE,
                 learns=BREAKDOWN.get(env),
             )
             for env in _envs(frame)
             if env in onpolicy["env"].values
         ]
         claims.append(
-            all_of("Q-learning is not sensitive to off-policy data", parts, "off-policy as good as on-policy, every env")
+            all_of(
+                "Q-learning is not sensitive to off-policy data",
+                parts,
+                "off-policy the same as on-policy within the margin (equivalence), every env",
+            )
         )
     return Section(TITLES["offline"], "fig4_3_offline.png", final_table(frame), claims)
 
@@ -253,27 +311,44 @@ def per_seed_table(frame: pd.DataFrame, env: str, by: str = "p") -> str:
 
 def pnorm_section(frame: pd.DataFrame, out: Path) -> Section:
     """Thesis Fig. 4.5 / B.1: PNormDBRM with several p on the exploration buffer."""
+    longest = int(frame["timestep"].max())
+    figure = "Fig. B.1's length" if longest == THESIS_PNORM_UPDATES else f"Fig. B.1: {steps_text(THESIS_PNORM_UPDATES)}"
     learning_figure(
         frame,
         out / "fig4_5_pnorm.png",
         hue="p",
         envs=_envs(frame),
-        rows=LEARNING_ROWS,
-        title="p-norm DBRM off-policy on the exploration buffer (Fig. 4.5, B.1; x: gradient steps)",
+        # each p minimizes its own objective: its training loss over its first value, not on one axis with the others';
+        # L_D(f; f) is mean δ² for every p
+        rows=(LEARNING_ROWS[0], ("loss", "training loss, each p's own"), ("bellman_residual", "L_D(f; f), mean δ², any p")),
+        normalized_rows=("loss",),
+        xlabel="gradient steps",
+        title=f"p-norm DBRM off-policy on the exploration buffer: {what_ran(frame, 'gradient steps')}\n({figure}; the "
+        f"thesis's Fig. 4.5 trains p = 10 on to {steps_text(THESIS_LONG_UPDATES)})",
     )
-    claims = []
+    claims: list = []
     ps = sorted(frame["p"].unique())
     if "Acrobot-v1" in frame["env"].values and 2 in ps and len(ps) > 1:
         top = ps[-1]
-        p2 = _finals(frame, env="Acrobot-v1", p=2)
+        # the p of a seed train on the same buffer from the same initialization: paired by seed
+        by_seed = final_rows(frame[frame["env"] == "Acrobot-v1"]).pivot_table(index="seed", columns="p", values="mc_return")
+        p2 = by_seed[2].to_numpy()
         claims.append(
             all_of(
                 f"p = {top:g} learns Acrobot off-policy where p = 2 fails",
                 [
-                    greater(f"p = {top:g} above p = 2", _finals(frame, env="Acrobot-v1", p=top), p2, (f"p={top:g}", "p=2")),
-                    below("p = 2 fails", p2, BREAKDOWN["Acrobot-v1"], "p=2"),
+                    greater(
+                        f"p = {top:g} above p = 2",
+                        by_seed[top].to_numpy(),
+                        p2,
+                        (f"p={top:g}", "p=2"),
+                        env="Acrobot-v1",
+                        cap=OFFLINE,
+                        paired=True,
+                    ),
+                    below("p = 2 fails", p2, BREAKDOWN["Acrobot-v1"], "p=2", env="Acrobot-v1", cap=OFFLINE),
                 ],
-                f"p = {top:g} significantly above p = 2, and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
+                f"p = {top:g} significantly above p = 2 (paired by seed), and p = 2 below {BREAKDOWN['Acrobot-v1']:g}",
             )
         )
     finals = final_rows(frame)
@@ -293,20 +368,30 @@ def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Se
     :param env: the env the agents were trained on, as the figure names it
     :return: the section
     """
-    residual_drift_figure(drift, out / "figB_2_drift.png", title=f"Residual drift, {env} (Fig. B.2)")
+    restarts = drift["restart"].nunique()
+    seeds = f"{drift['seed'].nunique()} seeds × " if "seed" in drift.columns else ""
+    title = f"Residual drift, {env} (Fig. B.2): {seeds}{restarts} restarts, mean [95% CI]"
+    residual_drift_figure(drift, out / "figB_2_drift.png", title=title)
     per_seed = drift.assign(abs_delta=drift["delta"].abs()).groupby(["seed", "kind"])["abs_delta"].mean().unstack()
-    claims = [
+    # a seed's residuals (a)-(d) are of the same two agents: paired by seed
+    claims: list = [
         greater(
             "The off-policy agent reaches smaller residuals than the on-policy one (|δ(b)| > |δ(a)|)",
-            per_seed["b"],
-            per_seed["a"],
+            per_seed["b"].to_numpy(),
+            per_seed["a"].to_numpy(),
             ("|δ(b)|", "|δ(a)|"),
+            log=True,
+            paired=True,
+            cap=OFFLINE,
         ),
         greater(
             "The off-policy agent's small residual relies on residual drift (|δ(c)| > |δ(a)|)",
-            per_seed["c"],
-            per_seed["a"],
+            per_seed["c"].to_numpy(),
+            per_seed["a"].to_numpy(),
             ("|δ(c)|", "|δ(a)|"),
+            log=True,
+            paired=True,
+            cap=OFFLINE,
         ),
     ]
     lines = ["| kind | mean \\|δ\\| over seeds [95% CI] |", "|---|---|"]
@@ -314,34 +399,84 @@ def drift_section(drift: pd.DataFrame, out: Path, env: str = "Acrobot-v1") -> Se
     return Section(TITLES["drift"], "figB_2_drift.png", "\n".join(lines) + "\n", claims)
 
 
+def what_ran(frame: pd.DataFrame, unit: str = "steps") -> str:
+    """
+    What a figure's runs were, from the data: the seeds per line and each env's run length.
+
+    :param frame: tidy results
+    :param unit: what the horizontal axis counts
+    :return: e.g. ``10 seeds per line (faint: each); 30 000 steps on CartPole-v1; 60 000 steps on Acrobot-v1,
+        MountainCar-v0``
+    """
+    finals = final_rows(frame)
+    lengths = finals.groupby("env")["timestep"].max()
+    by_length: dict[int, list[str]] = {}
+    for env in _envs(frame):
+        by_length.setdefault(int(lengths[env]), []).append(env)
+    if len(by_length) == 1:
+        steps = [f"{steps_text(next(iter(by_length)))} {unit}"]
+    else:
+        steps = [f"{steps_text(length)} {unit} on {', '.join(envs)}" for length, envs in by_length.items()]
+    return "; ".join([f"{finals['seed'].nunique()} seeds per line (faint: each)", *steps])
+
+
 def _envs(frame: pd.DataFrame) -> list[str]:
     present = set(frame["env"].unique())
     return [env for env in ENVS if env in present] + sorted(present - set(ENVS))
 
 
+ANALYSIS = (
+    "Verdicts by the rules of [docs/statistics.md](../../docs/statistics.md) ({date}): each family's one-sided tests "
+    "Holm-corrected at α = {alpha:g}, margins {fraction:.0%} of each env's span from random play to the best known "
+    "return, equivalence and non-inferiority named as such, paired tests where arms share a seed's dataset or agents, "
+    "and the power rule's n from these runs' own variance. The runs committed in `results/` by 2026-12-18 were made "
+    "before those rules: for them this is a **re-analysis of existing runs, not pre-registered**; the runs the power "
+    "rule sizes come after it."
+)
+
+
 def write_report(sections: list[Section], path: str | os.PathLike, header: str) -> list[Verdict]:
     """
-    Write ``REPORT.md``: the header, each section's figure and tables, then every claim with its verdict.
+    Write ``REPORT.md``: the header, every claim decided together (:func:`~sb3_dbrm.reports.claims.decide`) in the
+    claims' table with its evidence, the sensitivity and power tables, then each section's figure and tables; and the
+    power table as ``power.csv`` and the verdicts as ``claims.csv`` beside it.
 
     :param sections: the experiments' sections, in order; one whose ``progress`` is set (its runs not all done)
-        gets a row saying so in the claims' table instead of verdicts
+        gets a row saying so in the claims' table instead of verdicts; the others get their ``verdicts``
     :param path: the Markdown file to write
     :param header: text before the sections (profile, command, run lengths, time)
-    :return: every claim, in order (none of the incomplete sections)
+    :return: every claim's verdict, in order (none of the incomplete sections)
     """
-    claims = [claim for section in sections for claim in section.claims]
-    lines = [header, "## Claims", "", "| claim | verdict | rule | evidence |", "|---|---|---|---|"]
+    complete = [section for section in sections if section.progress is None]
+    items = [claim for section in complete for claim in section.claims]
+    verdicts = decide(items)
+    start = 0
+    for section in complete:
+        section.verdicts, start = verdicts[start : start + len(section.claims)], start + len(section.claims)
+    analysis = ANALYSIS.format(date=PLAN_DATE, alpha=ALPHA, fraction=PRIMARY_FRACTION)
+    lines = [header, "## Claims", "", analysis, "", claims_markdown(verdicts).rstrip("\n")]
     for section in sections:
-        rows = [(claim.claim, claim.verdict, claim.rule, claim.evidence) for claim in section.claims]
         if section.progress is not None:  # its claims are not judged on part of its runs
-            rows = [(f"{section.title}: its claims", section.progress, "verdicts once every run is done", "")]
-        for cells in rows:
-            lines.append("| {} | **{}** | {} | {} |".format(*(text.replace("|", "\\|") for text in cells)))
-    lines.append("")
+            pending = f"**{section.progress}**: verdicts once every run is done"
+            lines.append(f"| {section.title}: its claims | | | | | | | | {pending} |")
+    lines += ["", "### Evidence", "", evidence_markdown(verdicts)]
+    lines += ["### Sensitivity to the margin", "", sensitivity_markdown(items)]
+    frame = power_frame(verdicts)
+    frame.to_csv(Path(path).parent / POWER_FILE, index=False, float_format="%.6g")
+    titles = [section.title for section in complete for _ in section.claims]
+    claims_frame(verdicts, titles).to_csv(Path(path).parent / CLAIMS_FILE, index=False, float_format="%.6g")
+    lines += [
+        "### Power: the runs per group each claim needs",
+        "",
+        f"From these runs' variance (the pilot), the n per group at which each hypothesis's tests have "
+        f"{POWER:.0%} power at its margin, at its family's Bonferroni level (also in `{POWER_FILE}`):",
+        "",
+        power_markdown(frame),
+    ]
     for section in sections:
         lines += [f"## {section.title}", ""]
         if section.figure:
             lines += [f"![{section.title}]({section.figure})", ""]
         lines += [section.markdown, ""]
     Path(path).write_text("\n".join(lines))
-    return claims
+    return verdicts
