@@ -441,3 +441,22 @@ def test_console_scripts_are_installed_and_run(tmp_path):
         text=True,
     )
     assert result.returncode == 0 and result.stdout.strip() == str(hyperparams_path("dbrm"))
+
+
+def test_savefig_saves_only_the_figures_the_command_made(trained, monkeypatch):
+    # a figure left open by something else in the process (a notebook, an earlier plot) is neither saved nor closed
+    pytest.importorskip("seaborn")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    monkeypatch.chdir(trained)
+    other = plt.figure("someone else's")
+    try:
+        assert main(shlex.split("all_plots -a dbrm -e CartPole-v1 -f logs --no-display --savefig figures/only.png")) == 0
+        _assert_png(trained / "figures" / "only.png")
+        assert not list((trained / "figures").glob("only-*.png"))
+        assert plt.fignum_exists(other.number)
+    finally:
+        plt.close(other)

@@ -198,9 +198,11 @@ def _plot(command: str, args: list[str]) -> int:
     import rl_zoo3.plots
     from matplotlib import pyplot as plt
 
+    # only the figures this command makes: a process may hold others open (a notebook, an earlier call)
+    before = set(plt.get_fignums())
     with _replaced(plt, "show", lambda *_, **__: None):
         _run_script(command, rest, getattr(rl_zoo3.plots, command))
-    figures = [plt.figure(number) for number in plt.get_fignums()]
+    figures = [plt.figure(number) for number in plt.get_fignums() if number not in before]
     path: Path = known.savefig
     path.parent.mkdir(parents=True, exist_ok=True)
     for figure in figures:
