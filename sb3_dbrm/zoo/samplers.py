@@ -1,5 +1,5 @@
 """
-Optuna search spaces for DBRM and PNormDBRM (``train -optimize``).
+Optuna search spaces for DBRM and PNormDBRM (``train -optimize``), and for DQN on the fleet engine.
 
 rl-zoo3's DQN sampler cannot be reused: it samples ``target_update_interval``, which DBRM rejects
 (there is no target network), and ``gamma``, which is left out here because the discount is part of
@@ -24,8 +24,9 @@ def convert_dbrm_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     Turn a trial's parameters into constructor keyword arguments (also used by ``--trial-id`` to reload a trial).
 
-    :param sampled_params: the trial's ``params``, as suggested by :func:`sample_dbrm_params`
-    :return: hyperparameters for DBRM or PNormDBRM
+    :param sampled_params: the trial's ``params``, as suggested by :func:`sample_dbrm_params` (or
+        :func:`sample_pnorm_dbrm_params`, :func:`sample_dqn_params`)
+    :return: hyperparameters for DBRM or PNormDBRM (or DQN)
     """
     hyperparams = dict(sampled_params)
     hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
@@ -37,7 +38,23 @@ def convert_dbrm_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     return hyperparams
 
 
-def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
+# The parameters every space here samples, with the same ranges (DBRM, PNormDBRM, DSBRM and the fleet's DQN)
+SHARED_PARAMS = (
+    "learning_rate",
+    "batch_size_pow",
+    "net_arch",
+    "activation_fn",
+    "train_freq",
+    "exploration_fraction",
+    "exploration_initial_eps",
+    "exploration_final_eps",
+    "subsample_steps",
+)
+# The target network's period for DQN: from 1 (the online network as target) to 10 000 steps, log scale
+TARGET_UPDATE_INTERVAL_RANGE = (1, 10_000)
+
+
+def _suggest_shared(trial: optuna.Trial) -> dict[str, Any]:
     params: dict[str, Any] = {
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
         # 16 to 256; the thesis's 32 is 2**5
@@ -49,9 +66,14 @@ def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
         "exploration_initial_eps": trial.suggest_float("exploration_initial_eps", 0.05, 1.0),
         "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
         "subsample_steps": trial.suggest_categorical("subsample_steps", [1, 2, 4, 8]),
-        "residual_weight": trial.suggest_float("residual_weight", 0.0, 1.0),
     }
     trial.set_user_attr("batch_size", 2 ** params["batch_size_pow"])
+    return params
+
+
+def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
+    params = _suggest_shared(trial)
+    params["residual_weight"] = trial.suggest_float("residual_weight", 0.0, 1.0)
     return params
 
 
@@ -82,4 +104,23 @@ def sample_pnorm_dbrm_params(trial: optuna.Trial, n_actions: int, n_envs: int, a
     params = _suggest_dbrm(trial)
     # The thesis tried p = 6 and p = 10 (Eq. 4.1)
     params["p"] = trial.suggest_float("p", 2.0, 16.0)
+    return convert_dbrm_params(params)
+
+
+def sample_dqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Sampler for DQN hyperparams on the fleet engine: DBRM's shared space (:data:`SHARED_PARAMS`) and the target
+    network's period (``target_update_interval``, :data:`TARGET_UPDATE_INTERVAL_RANGE`, log scale) instead of β.
+
+    rl-zoo3's own DQN sampler, which ``--engine sb3`` keeps, samples other ranges (and γ, the buffer, learning
+    starts), so a DBRM study and a DQN study would not search the same space.
+
+    :param trial: the Optuna trial
+    :param n_actions: size of a continuous action space (unused: DQN's actions are discrete)
+    :param n_envs: number of parallel environments (unused)
+    :param additional_args: rl-zoo3's extra sampler arguments (unused)
+    :return: hyperparameters for DQN (or Double DQN)
+    """
+    params = _suggest_shared(trial)
+    params["target_update_interval"] = trial.suggest_int("target_update_interval", *TARGET_UPDATE_INTERVAL_RANGE, log=True)
     return convert_dbrm_params(params)
