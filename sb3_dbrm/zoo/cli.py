@@ -9,11 +9,13 @@ are registered, as ``--gym-packages sb3_dbrm`` would). Every rl-zoo3 flag keeps 
 import argparse
 import contextlib
 import difflib
+import functools
 import importlib
 import io
 import os
 import re
 import runpy
+import shlex
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -32,6 +34,7 @@ USAGE = f"""usage: {PROG} COMMAND [rl-zoo3 flags]   (or: python -m sb3_dbrm.zoo 
 
 commands (rl-zoo3's scripts, with dbrm, pnorm_dbrm, dsbrm and double_dqn registered; COMMAND -h for the flags):
   train             train, or search hyperparameters with -optimize
+                    (plus --engine fleet --seeds-per-trial N: each trial one fleet of N seeds)
   enjoy             run a trained agent
   record_video      record a video of a trained agent
   plot_train        plot training curves        (plus --savefig PATH: save instead of showing)
@@ -39,7 +42,17 @@ commands (rl-zoo3's scripts, with dbrm, pnorm_dbrm, dsbrm and double_dqn registe
   plot_from_file    plot all_plots' saved data  (plus --savefig PATH)
   hyperparams-path  print the path of this project's hyperparameter file for an algorithm:
                     -conf "$({PROG} hyperparams-path dqn)" trains the thesis's Q-learning baseline
+  study-report      the report of fleet studies from their storage, and a YAML of their best trials
+  heldout           train a hyperparameter entry on the held-out seeds on the fleet, one final return per seed
+  heldout-report    compare the held-out returns of two arms per env (IQM, CIs, tests, verdicts)
 """
+
+ENGINE_HELP = """additions of sb3-dbrm-zoo to train (rl-zoo3's flags follow):
+  --engine {sb3,fleet}  sb3 (default): rl-zoo3's own trials; fleet (with -optimize): each trial trains one fleet
+                        of --seeds-per-trial seeds in lockstep, scored by the IQM of their final evaluations
+  --seeds-per-trial N   seeds of each trial's fleet (>= 1, default 16; --engine fleet only)
+"""
+DEFAULT_SEEDS_PER_TRIAL = 16
 
 
 @contextlib.contextmanager
@@ -150,20 +163,75 @@ def _check_agent(args: list[str]) -> None:
         ) from None
 
 
+def _engine_flags(args: list[str]) -> tuple[str, int, list[str]]:
+    """``--engine`` and ``--seeds-per-trial``, checked, and the flags left for rl-zoo3."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--engine", default="sb3")
+    parser.add_argument("--seeds-per-trial")
+    known, rest = parser.parse_known_args(args)
+    if known.engine not in ("sb3", "fleet"):
+        raise ZooConfigError(f"--engine must be sb3 or fleet (got {known.engine!r})")
+    if known.seeds_per_trial is None:
+        return known.engine, DEFAULT_SEEDS_PER_TRIAL, rest
+    if known.engine != "fleet":
+        raise ZooConfigError("--seeds-per-trial sets the seeds of a fleet's trial: it needs --engine fleet")
+    try:
+        seeds_per_trial = int(known.seeds_per_trial)
+    except ValueError:
+        raise ZooConfigError(f"--seeds-per-trial must be an integer >= 1 (got {known.seeds_per_trial!r})") from None
+    if seeds_per_trial < 1:
+        raise ZooConfigError(f"--seeds-per-trial must be an integer >= 1 (got {seeds_per_trial})")
+    return known.engine, seeds_per_trial, rest
+
+
+def _check_fleet_command(args: list[str], seeds_per_trial: int) -> None:
+    """Refuse a fleet study that cannot run: no -optimize, an algorithm or env the fleet lacks, a trained agent."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("-optimize", "--optimize-hyperparameters", action="store_true")
+    parser.add_argument("--algo", default="ppo")  # rl-zoo3's defaults
+    parser.add_argument("--env", default="CartPole-v1")
+    parser.add_argument("-i", "--trained-agent", default="")
+    known, _ = parser.parse_known_args(args)
+    if not known.optimize_hyperparameters:
+        raise ZooConfigError(
+            "--engine fleet runs hyperparameter searches (-optimize), each trial a fleet of seeds; to train seeds on "
+            f"the fleet without a search: {PROG} heldout, or python -m sb3_dbrm run SPEC --engine fleet"
+        )
+    if known.trained_agent:
+        raise ZooConfigError("--engine fleet trains every trial from scratch: no -i/--trained-agent")
+    from sb3_dbrm.zoo.fleet_trials import check_engine_args  # needs the experiments extra
+
+    check_engine_args(known.algo, known.env, seeds_per_trial)
+
+
 def train(args: list[str]) -> int:
-    """rl-zoo3's ``train``, with :class:`~sb3_dbrm.zoo.exp_manager.ZooExperimentManager`."""
+    """
+    rl-zoo3's ``train``, with :class:`~sb3_dbrm.zoo.exp_manager.ZooExperimentManager`, and ``--engine fleet``
+    (:mod:`sb3_dbrm.zoo.fleet_study`) for ``-optimize``.
+    """
     import rl_zoo3.train
 
     from sb3_dbrm.zoo.exp_manager import ZooExperimentManager
 
-    _check_env(args)
+    if "-h" in args or "--help" in args:
+        print(ENGINE_HELP)
+    engine, seeds_per_trial, rest = _engine_flags(args)
+    _check_env(rest)
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     parser.add_argument("-i", "--trained-agent", default="")
-    agent = parser.parse_known_args(args)[0].trained_agent
+    agent = parser.parse_known_args(rest)[0].trained_agent
     if agent and not (agent.endswith(".zip") and os.path.isfile(agent)):
         raise ZooConfigError(f"-i/--trained-agent {agent}: expected the path of a saved agent (an existing .zip file)")
-    with _replaced(rl_zoo3.train, "ExperimentManager", ZooExperimentManager):
-        return _run_script("train", args, rl_zoo3.train.train)
+    if engine == "fleet":
+        _check_fleet_command(rest, seeds_per_trial)
+    manager = functools.partial(
+        ZooExperimentManager,
+        engine=engine,
+        seeds_per_trial=seeds_per_trial,
+        command=f"python -m sb3_dbrm.zoo train {shlex.join(args)}",
+    )
+    with _replaced(rl_zoo3.train, "ExperimentManager", manager):
+        return _run_script("train", rest, rl_zoo3.train.train)
 
 
 def enjoy(args: list[str]) -> int:
@@ -223,6 +291,28 @@ def print_hyperparams_path(args: list[str]) -> int:
     return 0
 
 
+def study_report(args: list[str]) -> int:
+    """The report of fleet studies (:mod:`sb3_dbrm.zoo.study_report`)."""
+    from sb3_dbrm.zoo.study_report import main as report_main
+
+    return report_main(args)
+
+
+def heldout(args: list[str]) -> int:
+    """An entry trained on the held-out seeds (:mod:`sb3_dbrm.zoo.heldout`)."""
+    from sb3_dbrm.zoo.heldout import main as heldout_main
+
+    _check_env(args)
+    return heldout_main(args)
+
+
+def heldout_report(args: list[str]) -> int:
+    """The held-out comparison (:mod:`sb3_dbrm.zoo.heldout`)."""
+    from sb3_dbrm.zoo.heldout import report_main
+
+    return report_main(args)
+
+
 COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "train": train,
     "enjoy": enjoy,
@@ -231,6 +321,9 @@ COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "all_plots": lambda args: _plot("all_plots", args),
     "plot_from_file": lambda args: _plot("plot_from_file", args),
     "hyperparams-path": print_hyperparams_path,
+    "study-report": study_report,
+    "heldout": heldout,
+    "heldout-report": heldout_report,
 }
 
 

@@ -4,8 +4,10 @@ import contextlib
 import os
 import random
 import shutil
+import sys
 import time
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import optuna
 import rl_zoo3.exp_manager
@@ -27,6 +29,9 @@ from sb3_dbrm.zoo.validation import (
     check_flags,
 )
 
+if TYPE_CHECKING:  # the fleet engine's modules are imported when used (they need the experiments extra)
+    from sb3_dbrm.zoo.fleet_study import FleetStudy
+
 
 class ZooExperimentManager(ExperimentManager):
     """
@@ -39,16 +44,32 @@ class ZooExperimentManager(ExperimentManager):
     - the entry is checked against the algorithm's constructor before the log folder is created
       (:mod:`sb3_dbrm.zoo.validation`), and a refused entry raises :class:`ZooConfigError`;
     - if setting up fails all the same, the run folder it created is removed again;
-    - the tables of a new ``--storage`` database are made once, so that workers started together can share it.
+    - the tables of a new ``--storage`` database are made once, so that workers started together can share it;
+    - with ``engine="fleet"``, ``-optimize`` trains each trial as one fleet of ``seeds_per_trial`` seeds
+      (:mod:`sb3_dbrm.zoo.fleet_study`); the entry is checked against the fleet before anything is written.
 
-    Takes the same arguments as rl-zoo3's.
+    Takes the same arguments as rl-zoo3's, and:
+
+    :param engine: ``"sb3"`` (rl-zoo3's trials, one SB3 model each) or ``"fleet"``
+    :param seeds_per_trial: the members of each trial's fleet (``engine="fleet"``)
+    :param command: the command line a new study records (default: this process's)
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, engine: str = "sb3", seeds_per_trial: int = 16, command: str | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
         check_flags({name: getattr(self, name) for name in FLAG_MINIMUMS})
         if kwargs.get("config") is None and self.algo in ZOO_ALGOS:
             self.config = str(hyperparams_path(self.algo))
+        if engine not in ("sb3", "fleet"):
+            raise ZooConfigError(f"--engine must be sb3 or fleet (got {engine!r})")
+        self.engine = engine
+        self.seeds_per_trial = seeds_per_trial
+        self.command = command if command is not None else " ".join(sys.orig_argv)
+        self._entry: dict[str, Any] = {}
+        self._fleet_kwargs: dict[str, Any] = {}
+        self._noise_level = 0.0
 
     @property
     def _where(self) -> str:
@@ -64,6 +85,7 @@ class ZooExperimentManager(ExperimentManager):
             # No entry for this env id
             raise ZooConfigError(f"{error}{self._entries_hint()}") from error
         check_entry(self.algo, ALGOS[self.algo], hyperparams, self._where, n_timesteps_given=self.n_timesteps > 0)
+        self._entry = dict(saved_hyperparams)
         return hyperparams, saved_hyperparams
 
     def _entries_hint(self) -> str:
@@ -74,6 +96,8 @@ class ZooExperimentManager(ExperimentManager):
         return f"; its entries: {', '.join(entries)} (add one, or pass -conf)"
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, Any, Any]:
+        if self.engine == "fleet":
+            self._check_fleet_entry(hyperparams)
         try:
             processed = super()._preprocess_hyperparams(hyperparams)
         except Exception as error:
@@ -84,7 +108,42 @@ class ZooExperimentManager(ExperimentManager):
         for where, env_kwargs in (("env_kwargs", self.env_kwargs), ("eval_env_kwargs", self.eval_env_kwargs)):
             if env_kwargs:
                 check_env_kwargs(self.env_name.gym_id, env_kwargs, f"{self._where}: {where}")
+        if self.engine == "fleet":
+            self._check_fleet_kwargs(processed[0])
         return processed
+
+    def _check_fleet_entry(self, hyperparams: dict[str, Any]) -> None:
+        """Refuse, for the fleet, what rl-zoo3 would apply to its envs."""
+        from sb3_dbrm.zoo.fleet_trials import UNSUPPORTED_ZOO_KEYS
+
+        where = f"{self._where}: --engine fleet"
+        given = sorted(key for key in UNSUPPORTED_ZOO_KEYS if hyperparams.get(key) not in (None, False, {}, []))
+        if given:
+            raise ZooConfigError(f"{where} steps the bare env (batched), without {', '.join(given)}")
+        if hyperparams.get("n_envs", 1) != 1:
+            raise ZooConfigError(f"{where}: each member steps one env: n_envs must be 1 (got {hyperparams['n_envs']})")
+        env_kwargs = {**hyperparams.get("env_kwargs", {}), **(self.env_kwargs or {})}
+        if set(env_kwargs) - {"noise_level"}:
+            raise ZooConfigError(f"{where} takes only noise_level as env_kwargs (got {env_kwargs})")
+        if self.eval_env_kwargs and self.eval_env_kwargs != env_kwargs:
+            raise ZooConfigError(f"{where} evaluates each member in its own training env: no --eval-env-kwargs")
+        self._noise_level = float(env_kwargs.get("noise_level", 0.0))
+
+    def _check_fleet_kwargs(self, processed: dict[str, Any]) -> None:
+        """The entry as a fleet's arguments, checked by building a fleet of one with them."""
+        from sb3_dbrm.fleet import Fleet
+        from sb3_dbrm.zoo.fleet_trials import fleet_hyperparams
+
+        where = f"{self._where}: --engine fleet"
+        self._fleet_kwargs = fleet_hyperparams(self.algo, processed, self._where)
+        if self.n_evaluations is not None and self.n_evaluations > self.n_timesteps:
+            raise ZooConfigError(
+                f"--n-evaluations {self.n_evaluations} must be at most the run's {self.n_timesteps} steps (-n)"
+            )
+        try:
+            Fleet(self.algo, self.env_name.gym_id, seeds=[0], noise_level=self._noise_level, **self._fleet_kwargs).close()
+        except (ValueError, TypeError) as error:
+            raise ZooConfigError(f"{where}: {error}") from None
 
     def setup_experiment(self) -> Any:
         # Folders this run would create: nothing of a run that fails to start is left behind
@@ -119,7 +178,43 @@ class ZooExperimentManager(ExperimentManager):
     def hyperparameters_optimization(self) -> None:
         if self.storage is not None and not self.storage.endswith(".log"):  # a .log path is a journal file
             create_storage_tables(self.storage)
+        if self.engine == "fleet":
+            self.fleet_study().run()
+            return
         super().hyperparameters_optimization()
+
+    def fleet_study(self) -> "FleetStudy":
+        """This worker's part of the fleet study (after :meth:`setup_experiment`)."""
+        from sb3_dbrm.zoo.fleet_study import FleetStudy
+
+        report = (
+            f"report_{self.env_name}_{self.n_trials}-trials-{self.n_timesteps}-{self.sampler}-{self.pruner}"
+            f"_fleet-{self.seeds_per_trial}_{int(time.time())}"
+        )
+        return FleetStudy(
+            algo=self.algo,
+            env_id=self.env_name.gym_id,
+            hyperparams=self._fleet_kwargs,
+            entry=self._entry,
+            n_timesteps=int(self.n_timesteps),
+            seeds_per_trial=self.seeds_per_trial,
+            n_evaluations=int(self.n_evaluations),
+            eval_episodes=self.n_eval_episodes,
+            sampler=self._create_sampler(self.sampler),
+            pruner=self._create_pruner(self.pruner),
+            storage=self.storage,
+            study_name=self.study_name,
+            n_trials=self.n_trials,
+            max_total_trials=self.max_total_trials,
+            n_jobs=self.n_jobs,
+            command=self.command,
+            report_folder=Path(self.log_folder) / self.algo / report,
+            noise_level=self._noise_level,
+            device=self.device,
+            optimization_log_path=self.optimization_log_path,
+            plots=not self.no_optim_plots,
+            verbose=self.verbose,
+        )
 
 
 def create_storage_tables(storage: str, attempts: int = 5) -> None:
