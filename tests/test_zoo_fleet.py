@@ -180,7 +180,7 @@ def test_a_pruner_that_prunes_stops_the_trials_after_their_first_evaluation(tmp_
     monkeypatch.setattr(ZooExperimentManager, "_create_pruner", lambda self, name: optuna.pruners.ThresholdPruner(lower=1e9))
     monkeypatch.chdir(tmp_path)
     argv = f"train --algo dbrm --env CartPole-v1 {FLEET} --n-trials 2 --no-optim-plots --seed 0 --storage sqlite:///p.db"
-    assert main([*shlex.split(argv), "--study-name", "pruned"]) == 0
+    assert main([*shlex.split(argv), "--study-name", "pruned", "--optimization-log-path", "evals"]) == 0
     study = optuna.load_study(study_name="pruned", storage="sqlite:///p.db")
     assert [trial.state for trial in study.trials] == [TrialState.PRUNED, TrialState.PRUNED]
     for trial in study.trials:
@@ -188,6 +188,12 @@ def test_a_pruner_that_prunes_stops_the_trials_after_their_first_evaluation(tmp_
         assert len(returns) == SEEDS and trial.user_attrs["timestep"] == STEPS // 2
         assert trial.intermediate_values == {1: pytest.approx(numpy_iqm(returns), abs=1e-12)}
     assert "No complete trial (all pruned or failed)" in capsys.readouterr().out
+    # each member's evaluations: the one before training and the one the trial was pruned at
+    for trial in study.trials:
+        for seed, value in zip(trial.user_attrs["seeds"], trial.user_attrs["returns"], strict=True):
+            saved = np.load(tmp_path / "evals" / f"trial_{trial.number}" / f"seed_{seed}.npz")
+            assert list(saved["timesteps"]) == [0, STEPS // 2] and saved["results"].shape == (2, 3)
+            assert saved["results"][-1].mean() == pytest.approx(value)
     (report,) = (tmp_path / "logs" / "dbrm").glob("report_*/report.md")
     text = report.read_text()
     assert "No complete trial: nothing to export." in text and "the plots were skipped (`--no-optim-plots`)" in text

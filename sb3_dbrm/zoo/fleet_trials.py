@@ -246,7 +246,9 @@ def run_trial(
     trial.set_user_attr("seeds", seeds)
     log_paths = None
     if log_folder is not None:
-        log_paths = [Path(log_folder) / f"trial_{trial.number}" / f"seed_{seed}.npz" for seed in seeds]
+        folder = Path(log_folder) / f"trial_{trial.number}"
+        folder.mkdir(parents=True, exist_ok=True)
+        log_paths = [folder / f"seed_{seed}.npz" for seed in seeds]
     evaluation = TrialEvaluation(trial, env_id, n_evaluations, eval_episodes, log_paths=log_paths, verbose=verbose)
     fleet = Fleet(algo, env_id, seeds=seeds, noise_level=noise_level, device=device, **hyperparams)
     try:
