@@ -300,3 +300,23 @@ def test_verdict_reads_the_ci_of_the_difference():
     assert verdict(Estimate(5.0, 1.0, 9.0), "A", "B") == "A above B"
     assert verdict(Estimate(-12.34, -20.0, -3.0), "A", "B") == "A below B, by 12.3 (IQM)"
     assert verdict(Estimate(-2.0, -6.0, 1.0), "A", "B") == "no difference shown (the CI covers 0)"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ("--algo dbrm --env CartPole-v1 -conf missing.yml", "-conf missing.yml: no such file"),
+        ("--algo dbrm --env Pendulum-v1", "no entry for Pendulum-v1; its entries: CartPole-v1, Acrobot-v1"),
+        ("--algo dbrm --env CartPole-v1 --seeds 1000-x", "--seeds 1000-x: expected integers or ranges such as 1000-1019"),
+        ("--algo dbrm --env CartPole-v1 --seeds 3 3", "--seeds must be distinct non-negative integers (got 3 3)"),
+        ("--algo dbrm --env CartPole-v1 --eval-episodes 0", "--eval-episodes must be an integer >= 1 (got 0)"),
+        ("--algo dbrm --env CartPole-v1 -params x:1", "unrecognized arguments: -params x:1"),
+    ],
+)
+def test_heldout_refusals(args, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own refusals exit
+        sys.exit(main(["heldout", *shlex.split(args), "--out", "h.csv"]))
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "h.csv").exists()
