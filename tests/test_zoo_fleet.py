@@ -22,7 +22,13 @@ from sb3_dbrm.zoo.cli import main
 from sb3_dbrm.zoo.exp_manager import ZooExperimentManager
 from sb3_dbrm.zoo.fleet_trials import HELD_OUT_SEEDS, trial_seeds
 from sb3_dbrm.zoo.heldout import verdict
-from sb3_dbrm.zoo.samplers import SHARED_PARAMS, sample_dbrm_params, sample_dqn_params, sample_pnorm_dbrm_params
+from sb3_dbrm.zoo.samplers import (
+    SHARED_PARAMS,
+    costliest_sample,
+    sample_dbrm_params,
+    sample_dqn_params,
+    sample_pnorm_dbrm_params,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SEEDS = 4  # the IQM of 4 values is the mean of the middle 2: not the mean
@@ -99,8 +105,16 @@ def test_the_budget_is_printed_before_the_trials(study_dir):
     out = (study_dir / "first.out").read_text()
     budget = f"Budget: 2 trials (--n-trials, this worker) × {SEEDS} seeds × {STEPS} steps = 2 400 agent-steps"
     assert budget in out
-    assert re.search(r"Measured: a fleet of 4 at the entry's settings learns \d[\d ]* agent-steps/s on \S", out)
-    assert re.search(r"Expected: about \d+\.\d min of training and up to \d+\.\d min of evaluation", out)
+    measured = re.search(
+        r"Measured on \S.*, a fleet of 4 learning: (\d[\d ]*) agent-steps/s at the entry's settings, (\d[\d ]*) at "
+        r"the search space's costliest \(\[400, 300\] tanh, batch 256, an update every step\)",
+        out,
+    )
+    assert measured is not None, out
+    fast, slow = (float(group.replace(" ", "")) for group in measured.groups())
+    assert slow < fast  # a 400-300 network on batches of 256 against 64-64 on 32
+    expected = re.search(r"Expected: (\d+\.\d) min of training if every trial learns at the entry's rate, (\d+\.\d) min", out)
+    assert expected is not None and float(expected.group(1)) <= float(expected.group(2))
     assert out.index("Budget:") < out.index("Best trial: ")
 
 
@@ -230,6 +244,9 @@ def test_dqn_searches_dbrm_s_shared_space():
         assert spaces["dqn"][name] == spaces["dbrm"][name] == spaces["pnorm"][name]
     assert set(spaces["dqn"]) - set(SHARED_PARAMS) == {"target_update_interval"}
     assert set(spaces["dbrm"]) - set(SHARED_PARAMS) == {"residual_weight"}
+    costliest = costliest_sample()
+    assert costliest["batch_size"] == 2 ** spaces["dbrm"]["batch_size_pow"].high
+    assert costliest["policy_kwargs"]["net_arch"] == [400, 300] and "big" in spaces["dbrm"]["net_arch"].choices
     interval = spaces["dqn"]["target_update_interval"]
     assert (interval.low, interval.high, interval.log) == (1, 10_000, True)
 

@@ -29,6 +29,7 @@ from sb3_dbrm.zoo.fleet_trials import (
     measure_rates,
     run_trial,
 )
+from sb3_dbrm.zoo.samplers import costliest_sample
 from sb3_dbrm.zoo.validation import ZooConfigError
 
 # Study attributes that must agree between the workers of one study, and the flag each comes from
@@ -190,27 +191,35 @@ class FleetStudy:
         return left, f"left of --max-total-trials {self.max_total_trials}, shared by the study's workers"
 
     def budget(self, study: optuna.Study) -> str:
-        """The budget: trials × seeds × steps, and the time expected at the rates of a fleet measured now."""
+        """
+        The budget: trials × seeds × steps, and the time expected at the rates of a fleet measured now, at the entry's
+        settings and at the search space's costliest corner (:func:`~sb3_dbrm.zoo.samplers.costliest_sample`).
+        """
         trials, source = self.trials_to_run(study)
         k, steps = self.seeds_per_trial, self.n_timesteps
         evaluations = self.n_evaluations + 1
-        rate, eval_step = measure_rates(
-            self.algo, self.env_id, self.hyperparams, k, self.eval_episodes, self.noise_level, self.device
+        measure = (self.algo, self.env_id)
+        rate, eval_step = measure_rates(*measure, self.hyperparams, k, self.eval_episodes, self.noise_level, self.device)
+        corner = {**self.hyperparams, **costliest_sample()}
+        slow_rate, slow_eval_step = measure_rates(
+            *measure, corner, k, self.eval_episodes, self.noise_level, self.device, steps=50
         )
         cap = episode_cap(self.env_id)
-        train_seconds = trials * k * steps / rate
-        eval_seconds = trials * evaluations * cap * eval_step
+        agent_steps = trials * k * steps
+        widest = corner["policy_kwargs"]["net_arch"]
         return "\n".join(
             [
                 f"Budget: {trials} trials ({source}) × {k} seeds × {_thousands(steps)} steps = "
-                f"{_thousands(trials * k * steps)} agent-steps; per trial {evaluations} evaluations of {k} × "
+                f"{_thousands(agent_steps)} agent-steps; per trial {evaluations} evaluations of {k} × "
                 f"{self.eval_episodes} episodes",
-                f"Measured: a fleet of {k} at the entry's settings learns {_thousands(rate)} agent-steps/s on {cpu_model()} "
-                f"({th.get_num_threads()} torch thread(s)); an evaluation steps its {k * self.eval_episodes} episodes "
-                f"at {eval_step * 1e3:.2f} ms a step",
-                f"Expected: about {train_seconds / 60:.1f} min of training and up to {eval_seconds / 60:.1f} min of "
-                f"evaluation (every episode at its {cap}-step cap), {(train_seconds + eval_seconds) / 60:.1f} min in all "
-                "(pruned trials stop early; a trial's network, batch and updates per step change its rate)",
+                f"Measured on {cpu_model()} ({th.get_num_threads()} torch thread(s)), a fleet of {k} learning: "
+                f"{_thousands(rate)} agent-steps/s at the entry's settings, {_thousands(slow_rate)} at the search space's "
+                f"costliest ({widest} tanh, batch {corner['batch_size']}, an update every step); an evaluation of its "
+                f"{k * self.eval_episodes} episodes steps in {eval_step * 1e3:.2f} ms ({slow_eval_step * 1e3:.2f} ms)",
+                f"Expected: {agent_steps / rate / 60:.1f} min of training if every trial learns at the entry's rate, "
+                f"{agent_steps / slow_rate / 60:.1f} min at the costliest's; evaluation up to "
+                f"{trials * evaluations * cap * max(eval_step, slow_eval_step) / 60:.1f} min (every episode at its "
+                f"{cap}-step cap); pruned trials stop early",
             ]
         )
 

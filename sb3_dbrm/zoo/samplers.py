@@ -11,6 +11,7 @@ exploring), and ``subsample_steps`` as in rl-zoo3's DQN sampler (``gradient_step
 subsample_steps, 1)``; 1 keeps the thesis's one update per environment step).
 """
 
+from itertools import pairwise
 from typing import Any
 
 import optuna
@@ -18,6 +19,8 @@ from torch import nn
 
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
 ACTIVATION_FNS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+# batch sizes 2**4 to 2**8; the thesis's 32 is 2**5
+BATCH_SIZE_POW_RANGE = (4, 8)
 
 
 def convert_dbrm_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
@@ -57,8 +60,7 @@ TARGET_UPDATE_INTERVAL_RANGE = (1, 10_000)
 def _suggest_shared(trial: optuna.Trial) -> dict[str, Any]:
     params: dict[str, Any] = {
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
-        # 16 to 256; the thesis's 32 is 2**5
-        "batch_size_pow": trial.suggest_int("batch_size_pow", 4, 8),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", *BATCH_SIZE_POW_RANGE),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
         "activation_fn": trial.suggest_categorical("activation_fn", list(ACTIVATION_FNS)),
         "train_freq": trial.suggest_int("train_freq", 1, 10),
@@ -75,6 +77,22 @@ def _suggest_dbrm(trial: optuna.Trial) -> dict[str, Any]:
     params = _suggest_shared(trial)
     params["residual_weight"] = trial.suggest_float("residual_weight", 0.0, 1.0)
     return params
+
+
+def costliest_sample() -> dict[str, Any]:
+    """
+    The corner of the shared space whose trials cost the most a step: the largest network (tanh, PyTorch's costlier
+    activation on a CPU), the largest batch, one update every step (the most any sample makes).
+
+    :return: constructor keyword arguments
+    """
+    widest = max(NET_ARCHS.values(), key=lambda arch: sum(a * b for a, b in pairwise(arch)) + sum(arch))
+    return {
+        "policy_kwargs": {"net_arch": widest, "activation_fn": nn.Tanh},
+        "batch_size": 2 ** BATCH_SIZE_POW_RANGE[1],
+        "train_freq": 1,
+        "gradient_steps": 1,
+    }
 
 
 def sample_dbrm_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
