@@ -29,14 +29,12 @@ are fewer than the power rule's n (:mod:`~sb3_dbrm.reports.power`, from the data
 not reproduced, reproduced when every part is, underpowered when a part is, else inconclusive.
 """
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
-import pandas as pd
 from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.weightstats import DescrStatsW, ttest_ind, ttost_ind, ttost_paired
 
@@ -600,82 +598,3 @@ def decide(items: Sequence["Claim | Hypothesis | Verdict"], fraction: float = sp
             )
         )
     return verdicts
-
-
-CLAIM_COLUMNS = [
-    "section", "claim", "part", "family", "test", "verdict", "label", "margin", "n", "n_required", "cap",
-    "p_claim", "p_refutation", "p_claim_holm", "p_refutation_holm", "groups",
-]  # fmt: skip
-
-
-def claims_frame(verdicts: Sequence[Verdict], sections: Sequence[str] = ()) -> pd.DataFrame:
-    """
-    The verdicts as a table (``claims.csv``, which the README and docs quote): a row per claim, then one per part
-    of a claim made of several (``part`` its name), with the tests' p-values and each group's mean [95% CI] (JSON:
-    ``[[name, mean, low, high], ...]``).
-
-    :param verdicts: the decided claims
-    :param sections: each claim's section, in the same order (empty: none)
-    :return: the table
-    """
-    rows = []
-    for index, verdict in enumerate(verdicts):
-        for part in (verdict, *verdict.parts):
-            rows.append(
-                {
-                    "section": sections[index] if sections else "",
-                    "claim": verdict.claim,
-                    "part": "" if part is verdict else part.claim,
-                    "family": part.family,
-                    "test": part.test,
-                    "verdict": part.verdict,
-                    "label": part.label,
-                    "margin": part.margin,
-                    "n": ", ".join(map(str, part.n)),
-                    "n_required": part.n_required,
-                    "cap": part.cap,
-                    "p_claim": part.p_raw[0],
-                    "p_refutation": part.p_raw[1],
-                    "p_claim_holm": part.p_adjusted[0],
-                    "p_refutation_holm": part.p_adjusted[1],
-                    "groups": json.dumps(
-                        [[name, round(mean, 4), round(low, 4), round(high, 4)] for name, mean, low, high in part.groups]
-                    ),
-                }
-            )
-    return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
-
-
-POWER_COLUMNS = ["family", "claim", "test", "margin", "n", "pilot_sd", "planning_alpha", "n_required", "cap"]
-
-
-def power_frame(verdicts: Sequence[Verdict]) -> pd.DataFrame:
-    """
-    The power table: one row per tested hypothesis, with its pilot n and SD, the planning level, the n for 80%
-    power at its margin, its cap.
-
-    :param verdicts: the claims' verdicts (of :func:`decide`)
-    :return: the table (``power.csv``)
-    """
-    rows = []
-    pairs = [(whole, part) for whole in verdicts for part in (whole.parts or (whole,))]
-    for whole, part in pairs:
-        if np.isnan(part.n_required):
-            continue
-        claim = part.claim if part is whole else f"{whole.claim}: {part.claim}"
-        rows.append(
-            {
-                "family": part.family,
-                "claim": claim,
-                "test": part.test,
-                "margin": part.margin,
-                "n": min(part.n),
-                "pilot_sd": part.pilot_sd,
-                "planning_alpha": part.planning_alpha,
-                "n_required": part.n_required,
-                "cap": part.cap,
-            }
-        )
-    return pd.DataFrame(
-        rows, columns=["family", "claim", "test", "margin", "n", "pilot_sd", "planning_alpha", "n_required", "cap"]
-    )

@@ -81,7 +81,7 @@ def power_markdown(frame: pd.DataFrame) -> str:
     """
     Markdown of the power table: one row per tested hypothesis.
 
-    :param frame: the table (``power.csv``, :func:`sb3_dbrm.reports.claims.power_frame`)
+    :param frame: the table (``power.csv``, :func:`sb3_dbrm.reports.verdict_tables.power_frame`)
     :return: the table
     """
     lines = [

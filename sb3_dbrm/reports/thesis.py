@@ -13,12 +13,10 @@ from sb3_dbrm.reports.claims import (
     Verdict,
     all_of,
     below,
-    claims_frame,
     decide,
     equivalent,
     greater,
     not_worse,
-    power_frame,
 )
 from sb3_dbrm.reports.figures import RETURN_RANGES, learning_figure, residual_drift_figure
 from sb3_dbrm.reports.margins import PRIMARY_FRACTION
@@ -34,7 +32,13 @@ from sb3_dbrm.reports.sections import (
     steps_text,
 )
 from sb3_dbrm.reports.stats import mean_ci
-from sb3_dbrm.reports.verdict_tables import claims_markdown, evidence_markdown, sensitivity_markdown
+from sb3_dbrm.reports.verdict_tables import (
+    claims_frame,
+    claims_markdown,
+    evidence_markdown,
+    power_frame,
+    sensitivity_markdown,
+)
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
 ONLINE, OFFLINE = CAPS["on-policy"], CAPS["off-policy"]  # the caps of the power rule, per experiment
