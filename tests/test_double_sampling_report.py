@@ -13,6 +13,7 @@ MAIN, SUPPORT = (
     "(ours) DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
     "(ours) DBRM degrades with noise faster than DSBRM",
 )
+BEYOND = "(ours) the thesis's §4.2 claim beyond MountainCar: DBRM degrades with noise faster than Q-learning"
 
 
 def _finals(returns: dict[tuple[str, str, float], float], seeds: int = 10) -> pd.DataFrame:
@@ -59,9 +60,25 @@ def test_dsbrm_dropping_like_dqn_reproduces_and_an_env_where_nobody_learns_is_le
     verdicts = _verdicts(_finals({**_cartpole(dsbrm_at_04=255.0), **NOBODY_LEARNS}))
     assert verdicts[MAIN].verdict == REPRODUCED
     assert verdicts[SUPPORT].verdict == REPRODUCED
-    for claim in verdicts.values():
+    for claim in (verdicts[MAIN], verdicts[SUPPORT]):
         assert "CartPole-v1: reproduced" in claim.evidence
         assert "left out: MountainCar-v0 (at noise 0:" in claim.evidence
+
+
+def test_the_thesis_noise_claim_beyond_mountaincar_compares_dbrm_with_q_learning_where_both_learn():
+    # CartPole: DBRM drops 180, DQN 50; Acrobot: DBRM does not learn at noise 0, so it is left out; MountainCar is
+    # the thesis's own claim (its family), not a part of this one
+    acrobot = {("Acrobot-v1", "dbrm", 0.0): -500.0, ("Acrobot-v1", "dbrm", 0.4): -500.0}
+    acrobot |= {("Acrobot-v1", "dqn", 0.0): -100.0, ("Acrobot-v1", "dqn", 0.4): -150.0}
+    mountaincar = {("MountainCar-v0", algo, level): -120.0 for algo in ("dqn", "dbrm") for level in (0.0, 0.4)}
+    verdict = _verdicts(_finals({**_cartpole(dsbrm_at_04=255.0), **acrobot, **mountaincar}))[BEYOND]
+    assert verdict.verdict == REPRODUCED
+    assert [part.claim for part in verdict.parts] == ["CartPole-v1"]
+    assert "left out: Acrobot-v1 (at noise 0: DBRM -499.7" in verdict.evidence
+    assert "MountainCar" not in verdict.evidence
+    # DBRM dropping as DQN does: the claim is refuted (its drop is not larger by the margin)
+    same = {**_cartpole(dsbrm_at_04=255.0), ("CartPole-v1", "dbrm", 0.4): 250.0}
+    assert _verdicts(_finals(same))[BEYOND].verdict == NOT_REPRODUCED
 
 
 def test_dsbrm_dropping_like_dbrm_refutes_the_explanation():
@@ -94,7 +111,7 @@ def test_a_tiny_real_noise_sweep_end_to_end(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(settings.PROFILE_BIAS_STATES, "tiny", 10)
     assert reproduce.main(["noise", "--profile", "tiny", "--out", str(tmp_path), "--workers", "1"]) == 0
     out = capsys.readouterr().out
-    assert MAIN in out and SUPPORT in out
+    assert MAIN in out and SUPPORT in out and BEYOND in out
     report = (tmp_path / "REPORT.md").read_text()
     rows = [line for line in report.splitlines() if line.startswith(("| MountainCar-v0 | ", "| CartPole-v1 | "))]
     assert len(rows) == 2 * 3 * 2  # env x algo x noise level

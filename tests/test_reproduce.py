@@ -7,10 +7,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_dbrm.experiments.profiles import DEEPQ_PROFILES, NEEDS, PROFILES, profile_spec
+from sb3_dbrm.experiments.profiles import (
+    DEEPQ_PROFILES,
+    NEEDS,
+    PROFILES,
+    SEMIGRADIENT_PROFILES,
+    base_profile,
+    profile_spec,
+)
 from sb3_dbrm.experiments.reproduce import main
 from sb3_dbrm.experiments.settings import setting_changes
 from sb3_dbrm.experiments.spec import parse_spec
+from sb3_dbrm.experiments.spec_checks import SpecError
 from sb3_dbrm.reports import thesis
 from sb3_dbrm.reports.claims import NOT_REPRODUCED, REPRODUCED, UNDERPOWERED, decide
 
@@ -139,8 +147,13 @@ FACTOR_SWEEPS = NEEDS["factors"][1:]  # factors, timeouts, time_limit, explorati
 @pytest.mark.parametrize("experiment", ["onpolicy", "noise", "noise_envs", "offline", "pnorm", *FACTOR_SWEEPS])
 @pytest.mark.parametrize("profile", list(PROFILES))
 def test_every_profile_builds_valid_specs(experiment, profile):
+    if profile in SEMIGRADIENT_PROFILES and experiment == "factors":  # the β sweep is not a semi-gradient candidate's
+        with pytest.raises(SpecError, match="varies the residual weight"):
+            profile_spec(experiment, profile)
+        return
     spec = profile_spec(experiment, profile)
-    sizes = DEEPQ_PROFILES.get(profile, profile)  # a deepq profile has the sizes of the thesis's, quick or smoke
+    # a deepq or semi-gradient profile has the sizes of the thesis's, quick or smoke
+    sizes = DEEPQ_PROFILES.get(base_profile(profile), base_profile(profile))
     seeds = {"thesis": set(range(10)), "quick": {0, 1, 2}, "smoke": {0, 1}}[sizes]
     if experiment in FACTOR_SWEEPS and sizes == "quick":
         seeds = {0, 1}

@@ -107,6 +107,7 @@ def tabular_updates(
     gamma: float = GAMMA,
     n_iters: int = 100,
     method: Literal["dbrm", "q_learning"] = "dbrm",
+    residual_weight: float = 1.0,
 ) -> np.ndarray:
     """
     Full-batch gradient steps on L_D(f; f) (DBRM) or its semi-gradient (Q-learning) over a table.
@@ -122,6 +123,8 @@ def tabular_updates(
     :param gamma: discount factor γ
     :param n_iters: number of gradient steps
     :param method: ``"dbrm"`` (residual gradient) or ``"q_learning"`` (semi-gradient)
+    :param residual_weight: DBRM's weight β on the maximizer's move (1: the residual gradient; 0: the
+        semi-gradient, which is Q-learning's update on a table)
     :return: the tables Q_0, ..., Q_n, shape (n_iters + 1, n_states, n_actions)
     """
     if method not in ("dbrm", "q_learning"):
@@ -137,6 +140,6 @@ def tabular_updates(
         grad = np.zeros_like(q)
         np.add.at(grad, (s, a), delta)
         if method == "dbrm":
-            np.add.at(grad, (s_next, a_next), -gamma * not_done * delta)
+            np.add.at(grad, (s_next, a_next), -residual_weight * gamma * not_done * delta)
         tables.append(q - lr * grad)
     return np.stack(tables)

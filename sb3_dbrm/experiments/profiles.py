@@ -17,7 +17,7 @@ from sb3_dbrm.common.thesis import thesis_settings
 from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig, SweepSpec
 from sb3_dbrm.experiments.deepq_profile import deepq_spec
 from sb3_dbrm.experiments.spec import parse_spec
-from sb3_dbrm.experiments.spec_checks import ALGORITHMS
+from sb3_dbrm.experiments.spec_checks import ALGORITHMS, SpecError
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
 SPEC_FILES = {
@@ -123,6 +123,32 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 # the deepq profiles: the sizes of the thesis's, quick and smoke, each run with deepq's settings
 DEEPQ_PROFILES = {"deepq": "thesis", "deepq_quick": "quick", "deepq_smoke": "smoke"}
 PROFILES.update({name: PROFILES[sizes] for name, sizes in DEEPQ_PROFILES.items()})
+# The semi-gradient candidates of "the thesis's DBRM" (docs/candidates.md): a profile's runs with the gradient of DBRM
+# and of the p-norm stopped at the target (residual_weight=0), what Baselines' deepq code computes when the online
+# network replaces the target network and its tf.stop_gradient stays. Each is the profile it names (its base) but
+# for that; its other runs (the Q-learning arms, DSBRM, the datasets' collectors) are the base's own.
+SEMIGRADIENT_PROFILES = {
+    "semigradient": "thesis",
+    "semigradient_quick": "quick",
+    "semigradient_smoke": "smoke",
+    "deepq_semigradient": "deepq",
+    "deepq_semigradient_quick": "deepq_quick",
+    "deepq_semigradient_smoke": "deepq_smoke",
+}
+SEMIGRADIENT_ALGOS = ("dbrm", "pnorm_dbrm")
+PROFILES.update({name: PROFILES[base] for name, base in SEMIGRADIENT_PROFILES.items()})
+# the factor study varies the residual weight itself (and is not a claim of the thesis): not a candidate's experiment
+SEMIGRADIENT_EXPERIMENTS = tuple(experiment for experiment in EXPERIMENTS if experiment != "factors")
+
+
+def base_profile(profile: str) -> str:
+    """
+    The profile a semi-gradient candidate is a variant of (:data:`SEMIGRADIENT_PROFILES`), else the profile itself.
+
+    :param profile: a key of :data:`PROFILES`
+    :return: the base profile
+    """
+    return SEMIGRADIENT_PROFILES.get(profile, profile)
 
 
 def profile_settings(profile: str) -> str:
@@ -132,7 +158,29 @@ def profile_settings(profile: str) -> str:
     :param profile: a key of :data:`PROFILES`
     :return: ``"thesis"`` or ``"deepq"``
     """
-    return "deepq" if profile in DEEPQ_PROFILES else "thesis"
+    return "deepq" if base_profile(profile) in DEEPQ_PROFILES else "thesis"
+
+
+def profile_residual_weight(profile: str) -> float:
+    """
+    The residual weight β of a profile's DBRM and p-norm runs: 1 (DBRM as the thesis's text defines it), or 0 in
+    the semi-gradient candidates.
+
+    :param profile: a key of :data:`PROFILES`
+    :return: β
+    """
+    return 0.0 if profile in SEMIGRADIENT_PROFILES else 1.0
+
+
+def profile_experiments(profile: str) -> tuple[str, ...]:
+    """
+    The experiments a profile runs (``all``): every one of :data:`EXPERIMENTS`, the factor study not in a
+    semi-gradient candidate.
+
+    :param profile: a key of :data:`PROFILES`
+    :return: the experiments
+    """
+    return SEMIGRADIENT_EXPERIMENTS if profile in SEMIGRADIENT_PROFILES else EXPERIMENTS
 
 
 def shipped_spec(experiment: str) -> dict[str, Any]:
@@ -146,7 +194,8 @@ def profile_spec(experiment: str, profile: str) -> SweepSpec:
     The experiment's spec resized by the profile.
 
     :param experiment: one of the sweep experiments (``onpolicy``, ``noise``, ``offline``, ``pnorm``)
-    :param profile: a key of :data:`PROFILES` (its sizes, then, for a deepq profile, deepq's settings)
+    :param profile: a key of :data:`PROFILES` (its sizes, then, for a deepq profile, deepq's settings, and for a
+        semi-gradient candidate the residual weight 0 of :func:`semigradient_spec`)
     :return: the parsed spec
     """
     raw = json.loads(json.dumps(shipped_spec(experiment)))  # a deep copy that also undoes YAML's shared anchors
@@ -160,7 +209,28 @@ def profile_spec(experiment: str, profile: str) -> SweepSpec:
         node[last] = value
     if profile_settings(profile) == "deepq":
         raw = deepq_spec(raw, experiment)
+    if profile in SEMIGRADIENT_PROFILES:
+        raw = semigradient_spec(raw)
     return parse_spec(raw)
+
+
+def semigradient_spec(raw: dict[str, Any]) -> dict[str, Any]:
+    """
+    A spec whose DBRM and p-norm runs stop the gradient at the target (``residual_weight=0``), the rest unchanged.
+
+    :param raw: the spec, as read from its YAML file (resized, with its profile's settings)
+    :return: a new spec
+    """
+    raw = json.loads(json.dumps(raw))
+    grid = raw.get("grid") or {}
+    if "residual_weight" in grid:
+        raise SpecError(f"sweep {raw.get('name')!r} varies the residual weight: not one of a semi-gradient profile's")
+    algos = grid.get("algo", [])
+    hyperparams = raw.setdefault("hyperparams", {})
+    for algo in SEMIGRADIENT_ALGOS:
+        if algo in (algos if isinstance(algos, list) else [algos]):
+            hyperparams[algo] = {**(hyperparams.get(algo) or {}), "residual_weight": 0.0}
+    return raw
 
 
 def only_envs(spec: SweepSpec, envs: Collection[str] | None) -> SweepSpec:

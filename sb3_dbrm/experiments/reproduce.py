@@ -26,8 +26,12 @@ from sb3_dbrm.experiments.plan_table import plan_text
 from sb3_dbrm.experiments.profiles import (
     EXPERIMENTS,
     PROFILES,
+    SEMIGRADIENT_PROFILES,
+    base_profile,
     experiment_envs,
     experiment_sweeps,
+    profile_experiments,
+    profile_residual_weight,
     profile_settings,
     profile_spec,
 )
@@ -93,7 +97,7 @@ def reproduce(
     job.write_record()
     flags = f" --workers {workers} --engine {engine}" + ("" if train else " --report-only")
     flags += "".join(f" --env {env_id}" for env_id in envs or ())
-    others = [experiment for experiment in EXPERIMENTS if experiment not in experiments]
+    others = [experiment for experiment in profile_experiments(profile) if experiment not in experiments]
     lines = [
         f"# Reproduction of the thesis's experiments: profile `{profile}`",
         "",
@@ -107,6 +111,14 @@ def reproduce(
                 "the Q-learning arm is Double DQN, and every online run restores its best checkpoint at the end.",
             ]
             if profile_settings(profile) == "deepq"
+            else []
+        ),
+        *(
+            [
+                f"A semi-gradient candidate of the `{base_profile(profile)}` profile (`docs/candidates.md`): its DBRM and"
+                " p-norm runs stop the gradient at the target (`residual_weight=0`); its other runs are the base's.",
+            ]
+            if profile_residual_weight(profile) == 0.0
             else []
         ),
         f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({steps_text(N_RESAMPLES)} resamples,"
@@ -156,6 +168,14 @@ def main(argv: list[str] | None = None) -> int:
         help="train only the runs of this environment (repeat for several); the report covers every run finished",
     )
     parser.add_argument(
+        "--reuse-from",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="for a semi-gradient profile: copy from DIR, its base profile's output folder, the finished runs whose"
+        " configuration is the same in both (the Q-learning arms, DSBRM) instead of training them again",
+    )
+    parser.add_argument(
         "--report-only",
         action="store_true",
         help="train nothing: write the report from the runs finished so far (a section whose runs are not all done"
@@ -176,7 +196,18 @@ def main(argv: list[str] | None = None) -> int:
             import ray  # noqa: F401
         except ImportError:
             parser.error("--executor ray needs Ray: pip install 'sb3-dbrm[ray]'")
-    experiments = list(EXPERIMENTS) if "all" in args.experiments else list(dict.fromkeys(args.experiments))
+    if args.reuse_from is not None and args.profile not in SEMIGRADIENT_PROFILES:
+        parser.error(f"argument --reuse-from: for a semi-gradient profile ({', '.join(SEMIGRADIENT_PROFILES)})")
+    if args.reuse_from is not None and not (args.reuse_from / "results.csv").is_file():
+        parser.error(f"argument --reuse-from: {args.reuse_from} has no results.csv (the output folder of a reproduction)")
+    allowed = profile_experiments(args.profile)
+    experiments = list(allowed) if "all" in args.experiments else list(dict.fromkeys(args.experiments))
+    refused = [experiment for experiment in experiments if experiment not in allowed]
+    if refused:
+        parser.error(
+            f"argument EXPERIMENT: {', '.join(refused)} is not an experiment of profile {args.profile}"
+            f" (choose from {', '.join(allowed)}): the factor study varies the residual weight itself"
+        )
     try:
         for experiment in experiments:  # every spec is checked before anything runs
             for name in experiment_sweeps(experiment):
@@ -190,6 +221,13 @@ def main(argv: list[str] | None = None) -> int:
                     f"argument --env: {', '.join(unknown)} is not an environment of {' '.join(experiments)}"
                     f" (choose from {', '.join(known) or 'none: these experiments have no runs'})"
                 )
+        if args.reuse_from is not None:
+            from sb3_dbrm.experiments.reuse import reuse_record
+
+            sweeps = [name for experiment in experiments for name in experiment_sweeps(experiment)]
+            source = base_profile(args.profile)
+            n_reused = reuse_record(args.reuse_from, args.out, sweeps, args.profile, source)
+            print(f"--reuse-from: {n_reused} finished runs of {args.reuse_from} (profile {source}) copied to {args.out}")
         plans = plan(experiments, args.profile, args.out, args.workers, args.engine, envs=envs)
         speed = None
         if not args.report_only and sum(p.seconds for p in plans) > SPEED_CHECK_ABOVE:

@@ -15,7 +15,14 @@ import pandas as pd
 import torch as th
 
 from sb3_dbrm.experiments.pool import process_pool
-from sb3_dbrm.experiments.profiles import NEEDS, experiment_sweeps, hyperparameter, profile_settings, profile_spec
+from sb3_dbrm.experiments.profiles import (
+    NEEDS,
+    experiment_sweeps,
+    hyperparameter,
+    profile_residual_weight,
+    profile_settings,
+    profile_spec,
+)
 from sb3_dbrm.experiments.record import KEY
 from sb3_dbrm.experiments.reproduction_runs import ReproductionRuns
 from sb3_dbrm.experiments.settings import (
@@ -126,7 +133,7 @@ class Reproduction(ReproductionRuns):
             return factors_section(onpolicy, factors, self.out, gamma, changes)
         assert experiment == "chain"
         start = time.perf_counter()
-        result = run_chain(self.chain_updates, self.chain_lr)
+        result = run_chain(self.chain_updates, self.chain_lr, residual_weight=profile_residual_weight(self.profile))
         chain_figure(result, self.out / "fig4_4_chain.png")
         text = f"Non-exploratory (R-only) data; {result.describe()}.\n\n" + chain_tables_markdown(result)
         section = Section(TITLES["chain"], "fig4_4_chain.png", text, [chain_verdict(result)])

@@ -34,12 +34,14 @@ class ChainResult:
     :param true_q: Q* of the chain
     :param lr: the updates' learning rate
     :param gamma: the discount factor
+    :param residual_weight: DBRM's β
     """
 
     tables: dict[str, np.ndarray]
     true_q: np.ndarray
     lr: float = LEARNING_RATE
     gamma: float = GAMMA
+    residual_weight: float = 1.0
 
     @property
     def n_iters(self) -> int:
@@ -48,7 +50,8 @@ class ChainResult:
 
     def describe(self) -> str:
         """The settings, as the report states them."""
-        return f"tabular, {self.n_iters} full-batch updates, learning rate {self.lr:g}, γ {self.gamma:g}"
+        text = f"tabular, {self.n_iters} full-batch updates, learning rate {self.lr:g}, γ {self.gamma:g}"
+        return text + ("" if self.residual_weight == 1.0 else f", DBRM's residual weight β = {self.residual_weight:g}")
 
     def greedy(self, method: str, iteration: int = -1) -> str:
         """The greedy policy of a table as a string of actions, one letter per state."""
@@ -59,20 +62,22 @@ class ChainResult:
         return float(np.abs(self.tables[method][iteration][:, RIGHT] - self.true_q[:, RIGHT]).max())
 
 
-def run_chain(n_iters: int = 60, lr: float = LEARNING_RATE, gamma: float = GAMMA) -> ChainResult:
+def run_chain(n_iters: int = 60, lr: float = LEARNING_RATE, gamma: float = GAMMA, residual_weight: float = 1.0) -> ChainResult:
     """
     Both methods from the same initial table on the same R-only dataset.
 
     :param n_iters: full-batch updates
     :param lr: learning rate (the thesis: 0.25)
     :param gamma: discount factor
+    :param residual_weight: DBRM's β (1: the thesis's DBRM; 0: its semi-gradient candidate, Q-learning's update)
     :return: the tables
     """
     dataset, q0 = non_exploratory_dataset(), initial_q_table()
     tables: dict[str, np.ndarray] = {
-        method: tabular_updates(q0, dataset, lr, gamma, n_iters, method=method) for method in METHODS
+        method: tabular_updates(q0, dataset, lr, gamma, n_iters, method=method, residual_weight=residual_weight)
+        for method in METHODS
     }
-    return ChainResult(tables, true_q_table(gamma), lr, gamma)
+    return ChainResult(tables, true_q_table(gamma), lr, gamma, residual_weight)
 
 
 def chain_verdict(result: ChainResult, tolerance: float = 1e-2) -> Verdict:

@@ -24,6 +24,9 @@ from sb3_dbrm.reports.sections import Q_LEARNING_ARMS, q_learning_arm
 from sb3_dbrm.reports.stats import mean_ci
 
 ALGOS = {**Q_LEARNING_ARMS, "dbrm": "DBRM", "dsbrm": "DSBRM"}
+# the env of the thesis's own noise sweep (Fig. 4.2), whose claim the thesis's family tests
+THESIS_NOISE_ENV = "MountainCar-v0"
+NOISE_ON_OTHER_ENVS = "(ours) the thesis's §4.2 claim beyond MountainCar: DBRM degrades with noise faster than Q-learning"
 FIGURE = "noise_double_sampling.png"
 
 
@@ -82,7 +85,9 @@ def _drops(finals: pd.DataFrame, env: str, algo: str, low: float, high: float) -
 def double_sampling_claims(frame: pd.DataFrame, breakdown: dict[str, float]) -> list[Claim | Verdict]:
     """
     Our claims (the family ``ours``): DSBRM degrades no faster than Q-learning (non-inferiority of minus the drop, the
-    env's margin), and DBRM degrades faster than DSBRM (superiority).
+    env's margin), DBRM degrades faster than DSBRM (superiority), and the thesis's §4.2 claim carried to the envs
+    beyond its MountainCar: DBRM degrades faster than Q-learning (superiority; MountainCar is the thesis's own claim,
+    tested in its family, so not again here).
 
     Judged on each env where both compared arms learn at the lowest noise level (mean final return above the
     env's breakdown threshold): a drop needs something to drop from. An env where one does not learn is named in
@@ -91,7 +96,7 @@ def double_sampling_claims(frame: pd.DataFrame, breakdown: dict[str, float]) -> 
 
     :param frame: tidy results of the noise sweeps (``algo`` among dqn, dbrm, dsbrm; several ``noise_level`` s)
     :param breakdown: per env, the mean final return a learning agent exceeds
-    :return: the two claims, undecided (or decided inconclusive where no env is left)
+    :return: the three claims, undecided (or decided inconclusive where no env is left)
     """
     finals = _finals(frame)
     levels = sorted(finals["noise_level"].unique())
@@ -99,20 +104,28 @@ def double_sampling_claims(frame: pd.DataFrame, breakdown: dict[str, float]) -> 
     q, q_name = q_learning_arm(frame)
     options = {"family": "ours", "cap": CAPS["on-policy"]}
     claims: list[Claim | Verdict] = []
-    for claim, (a, b), judge in (
+    for claim, (a, b), judge, thesis_envs in (
         (
             "(ours) DBRM's degradation with noise is the double-sampling bias: DSBRM degrades no faster than Q-learning",
             ("dsbrm", q),
             lambda env, x, y: not_worse(env, -x, -y, ("minus DSBRM's drop", f"minus {q_name}'s drop"), env=env, **options),
+            (),
         ),
         (
             "(ours) DBRM degrades with noise faster than DSBRM",
             ("dbrm", "dsbrm"),
             lambda env, x, y: greater(env, x, y, ("DBRM's drop", "DSBRM's drop"), env=env, **options),
+            (),
+        ),
+        (
+            NOISE_ON_OTHER_ENVS,
+            ("dbrm", q),
+            lambda env, x, y: greater(env, x, y, ("DBRM's drop", f"{q_name}'s drop"), env=env, **options),
+            (THESIS_NOISE_ENV,),
         ),
     ):
         parts, skipped = [], []
-        for env in sorted(finals["env"].unique()):
+        for env in sorted(set(finals["env"].unique()) - set(thesis_envs)):
             start = finals[(finals["env"] == env) & (finals["noise_level"] == low)]
             means = {algo: start[start["algo"] == algo]["mc_return"].mean() for algo in (a, b)}
             if any(np.isnan(mean) or mean <= breakdown.get(env, -np.inf) for mean in means.values()):

@@ -42,7 +42,7 @@ from sb3_dbrm.reports.verdict_tables import (
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
 ONLINE, OFFLINE = CAPS["on-policy"], CAPS["off-policy"]  # the caps of the power rule, per experiment
-POWER_FILE, CLAIMS_FILE = "power.csv", "claims.csv"
+POWER_FILE, CLAIMS_FILE, SECTIONS_FILE = "power.csv", "claims.csv", "sections.csv"
 LEARNING_ROWS = (("mc_return", "MC return"), ("loss", "training loss"), ("bellman_residual", "L_D(f; f)"))
 # DQN's Huber TD loss and DBRM's mean δ² are different objectives: each run's over its first value, never on one axis
 # as if comparable; L_D(f; f) is mean δ² for every arm
@@ -443,7 +443,8 @@ def write_report(sections: list[Section], path: str | os.PathLike, header: str) 
     """
     Write ``REPORT.md``: the header, every claim decided together (:func:`~sb3_dbrm.reports.claims.decide`) in the
     claims' table with its evidence, the sensitivity and power tables, then each section's figure and tables; and the
-    power table as ``power.csv`` and the verdicts as ``claims.csv`` beside it.
+    power table as ``power.csv``, the verdicts as ``claims.csv`` and the sections with their progress as
+    ``sections.csv`` beside it.
 
     :param sections: the experiments' sections, in order; one whose ``progress`` is set (its runs not all done)
         gets a row saying so in the claims' table instead of verdicts; the others get their ``verdicts``
@@ -469,6 +470,9 @@ def write_report(sections: list[Section], path: str | os.PathLike, header: str) 
     frame.to_csv(Path(path).parent / POWER_FILE, index=False, float_format="%.6g")
     titles = [section.title for section in complete for _ in section.claims]
     claims_frame(verdicts, titles).to_csv(Path(path).parent / CLAIMS_FILE, index=False, float_format="%.6g")
+    # each section, and for one whose runs are not all done how many are (the candidates' table reads it)
+    progress = [{"section": section.title, "progress": section.progress or ""} for section in sections]
+    pd.DataFrame(progress, columns=["section", "progress"]).to_csv(Path(path).parent / SECTIONS_FILE, index=False)
     lines += [
         "### Power: the runs per group each claim needs",
         "",
