@@ -18,6 +18,7 @@ from sb3_dbrm.reports.candidates import (
     Candidate,
     candidates_frame,
     fit_frame,
+    shared_claims,
     write_candidates_report,
 )
 from sb3_dbrm.reports.chain import chain_verdict, run_chain
@@ -204,3 +205,22 @@ def test_a_tie_is_said_to_be_one(tmp_path):
     candidates = (Candidate("a", "first", tmp_path / "a"), Candidate("b", "second", tmp_path / "b"))
     write_candidates_report(tmp_path / "report", candidates)
     assert "no one fits best" in (tmp_path / "report" / "REPORT.md").read_text()
+
+
+def test_before_every_run_is_done_the_shared_claims_are_compared_apart_from_the_rule(tmp_path):
+    _claims(tmp_path / "one", {A: NOT_REPRODUCED, B: REPRODUCED, C: "underpowered"})
+    _claims(tmp_path / "half", {A: REPRODUCED}, pending={SECTIONS[B]: "3 of 60 runs done", SECTIONS[C]: "0 of 9 runs done"})
+    candidates = (
+        Candidate("one", "β = 1", tmp_path / "one"),
+        Candidate("half", "β = 0, half run", tmp_path / "half"),
+        Candidate("none", "never run", tmp_path / "none"),
+    )
+    shared, present = shared_claims(candidates_frame(candidates), ["one", "half", "none"])
+    assert present == ["one", "half"] and shared["claim"].tolist() == [A]
+    write_candidates_report(tmp_path / "report", candidates)
+    report = (tmp_path / "report" / "REPORT.md").read_text()
+    section = report.split("### Before every run is done")[1].split("## Every claim")[0]
+    assert "Not the rule's fit" in section
+    assert "| `one` | 1 | 0 | 1 | 0 | -1 |" in section and "| `half` | 1 | 1 | 0 | 0 | 1 |" in section
+    # the rule itself waits: only `one` has every run done
+    assert "the best fit is `one`" in report and "Not yet comparable: `half`" in report

@@ -163,6 +163,21 @@ def separating_claims(table: pd.DataFrame, a: str, b: str) -> list[str]:
     return [row.claim for row in whole.itertuples(index=False) if {getattr(row, a), getattr(row, b)} == decided]
 
 
+def shared_claims(table: pd.DataFrame, names: list[str]) -> tuple[pd.DataFrame, list[str]]:
+    """
+    The counted claims that every candidate with some claim done has done (none of them waiting for runs): where the
+    candidates can be compared before all their runs are done. Not the rule's fit (rule 4 needs every run done).
+
+    :param table: :func:`candidates_frame`'s
+    :param names: the candidates' names
+    :return: those rows, and the candidates they compare (those with at least one counted claim done)
+    """
+    whole = counted(table)
+    present = [name for name in names if not all(waiting(cell) for cell in whole[name])]
+    keep = [not any(waiting(row[name]) for name in present) for _, row in whole.iterrows()]
+    return whole[pd.Series(keep, index=whole.index, dtype=bool)], present
+
+
 def conclusion(fit: pd.DataFrame, table: pd.DataFrame, descriptions: dict[str, str]) -> str:
     """
     The report's conclusion, by the rule of ``docs/candidates.md``, from the fit and the table.
@@ -211,6 +226,26 @@ def conclusion(fit: pd.DataFrame, table: pd.DataFrame, descriptions: dict[str, s
         " not a test of what code the thesis ran."
     )
     return " ".join(lines)
+
+
+def _shared_markdown(table: pd.DataFrame, names: list[str]) -> list[str]:
+    shared, present = shared_claims(table, names)
+    if len(present) < 2 or shared.empty:
+        return []
+    fit = fit_frame(shared, present)
+    lines = [
+        "### Before every run is done: the claims every candidate with runs has decided or tested",
+        "",
+        f"Not the rule's fit (rule 4 compares candidates with every run done): the same counts over the {len(shared)}"
+        f" counted claims that {', '.join(f'`{name}`' for name in present)} have all done"
+        f" ({'; '.join(shared['claim'])}).",
+        "",
+        "| candidate | claims | reproduced | not reproduced | undecided | score |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    columns = ["claims", "reproduced", "not_reproduced", "undecided", "score"]
+    lines += [f"| `{row['candidate']}` | " + " | ".join(str(row[c]) for c in columns) + " |" for _, row in fit.iterrows()]
+    return [*lines, ""]
 
 
 def _markdown_table(table: pd.DataFrame, candidates: tuple[Candidate, ...]) -> str:
@@ -276,6 +311,7 @@ def write_candidates_report(out: str | os.PathLike, candidates: tuple[Candidate,
         "",
         *fit_lines,
         "",
+        *_shared_markdown(table, names),
         "## Every claim, per candidate",
         "",
         _markdown_table(table, candidates),
