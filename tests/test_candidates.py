@@ -224,3 +224,23 @@ def test_before_every_run_is_done_the_shared_claims_are_compared_apart_from_the_
     assert "| `one` | 1 | 0 | 1 | 0 | -1 |" in section and "| `half` | 1 | 1 | 0 | 0 | 1 |" in section
     # the rule itself waits: only `one` has every run done
     assert "the best fit is `one`" in report and "Not yet comparable: `half`" in report
+
+
+def test_the_docs_numbers_of_the_rerun_factor_arm_are_the_committed_results():
+    # docs/candidates.md: the semigradient on-policy β = 0 runs against the factor study's β = 0 arm (older code)
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    today = pd.read_csv(root / "results" / "semigradient" / "results.csv")
+    then = pd.read_csv(root / "results" / "thesis" / "results.csv")
+    today = today[(today["sweep"] == "onpolicy") & (today["algo"] == "dbrm")]
+    then = then[(then["sweep"] == "factors_residual_weight") & (then["residual_weight"] == 0.0)]
+    doc = (root / "docs" / "candidates.md").read_text()
+    for env in ("Acrobot-v1", "MountainCar-v0"):
+        a, b = (frame[frame["env"] == env].sort_values(["seed", "timestep"]).reset_index(drop=True) for frame in (today, then))
+        assert len(a) == len(b) == 110
+        first = a["timestep"] <= 6_000
+        assert (a["mc_return"][first] == b["mc_return"][first]).all()
+        assert (a["mc_return"][~first] != b["mc_return"][~first]).any()
+        means = [frame[frame["timestep"] == 60_000]["mc_return"].mean() for frame in (a, b)]
+        assert f"{means[0]:.1f}" in doc and f"{means[1]:.1f}" in doc, (env, means)

@@ -4,8 +4,10 @@ whose configuration is the same in both profiles.
 
 A semi-gradient candidate (:data:`~sb3_dbrm.experiments.profiles.SEMIGRADIENT_PROFILES`) changes only its DBRM and
 p-norm runs; its Q-learning arms, DSBRM and the datasets' collectors are the base profile's runs, to the last
-hyperparameter. Training them again gives the same evaluations (training is deterministic per seed on the CPU), so
-their recorded rows (``results.csv``, ``runs.csv``, ``bias_terms.csv``) are copied instead. A run is copied only
+hyperparameter, so their recorded rows (``results.csv``, ``runs.csv``, ``bias_terms.csv``) are copied instead of
+trained again. Training is deterministic per seed on the CPU for one version of the code; rows recorded by an older
+version (the fleet's arithmetic changed when its members were made bit-identical to their SB3 class) are draws of
+the same runs with other rounding, not the numbers today's code would give seed for seed. A run is copied only
 when its :class:`~sb3_dbrm.experiments.configs.RunConfig` in this profile equals the one in the source's profile
 (every field: algorithm, env, seed, length, hyperparameters, evaluation protocol, dataset) and the source's record
 holds all of its evaluations; the rest train here. Rows this folder holds already are kept, not replaced.
