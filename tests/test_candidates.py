@@ -244,3 +244,24 @@ def test_the_docs_numbers_of_the_rerun_factor_arm_are_the_committed_results():
         assert (a["mc_return"][~first] != b["mc_return"][~first]).any()
         means = [frame[frame["timestep"] == 60_000]["mc_return"].mean() for frame in (a, b)]
         assert f"{means[0]:.1f}" in doc and f"{means[1]:.1f}" in doc, (env, means)
+
+
+def test_a_part_named_after_the_q_learning_arm_is_one_row_under_dqn_and_double_dqn(tmp_path):
+    claim = "DBRM reaches a lower L_D(f;f) than Q-learning"
+    for name, arm, verdict in (("dqn", "DQN", REPRODUCED), ("double", "Double DQN", NOT_REPRODUCED)):
+        (tmp_path / name).mkdir()
+        rows = [
+            dict(section="On-policy (Fig. 4.1)", claim=claim, part="", family="thesis", verdict=verdict, label=verdict),
+            dict(
+                section="On-policy (Fig. 4.1)",
+                claim=claim,
+                part=f"Acrobot-v1: {arm}'s L_D(f; f) above DBRM's",
+                family="thesis",
+                verdict=verdict,
+                label=verdict,
+            ),
+        ]
+        pd.DataFrame(rows).to_csv(tmp_path / name / "claims.csv", index=False)
+    table = candidates_frame((Candidate("dqn", "", tmp_path / "dqn"), Candidate("double", "", tmp_path / "double")))
+    assert table["part"].tolist() == ["", "Acrobot-v1: Q-learning's L_D(f; f) above DBRM's"]
+    assert table[["dqn", "double"]].values.tolist() == [[REPRODUCED, NOT_REPRODUCED]] * 2

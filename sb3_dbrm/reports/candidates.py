@@ -79,6 +79,24 @@ def _cell(row: pd.Series) -> str:
     return str(row["verdict"])
 
 
+def arm_free(part: str) -> str:
+    """A part's name with the Q-learning arm's ("DQN's", "Double DQN's") written as "Q-learning's"."""
+    return part.replace("Double DQN's", "Q-learning's").replace("DQN's", "Q-learning's")
+
+
+def _verdict_cell(claims: pd.DataFrame | None, progress: dict[str, str], claim: str, part: str, section: str) -> str:
+    if claims is None:
+        return NOT_RUN
+    match = claims[(claims["claim"] == claim) & (claims["part"] == part)]
+    if len(match):
+        return _cell(match.iloc[0])
+    if progress.get(section):
+        return progress[section]
+    if section in progress:
+        return NOT_TESTED
+    return NOT_RUN  # the report does not have the section: its experiment was not run into that folder
+
+
 def candidates_frame(candidates: tuple[Candidate, ...] = CANDIDATES) -> pd.DataFrame:
     """
     One row per claim, and per part of a claim made of several, of the thesis's family and the claims carried from it;
@@ -88,30 +106,26 @@ def candidates_frame(candidates: tuple[Candidate, ...] = CANDIDATES) -> pd.DataF
     :return: the table (columns ``section``, ``claim``, ``part``, ``family``, then each candidate's name)
     """
     read = {candidate.name: _read(candidate) for candidate in candidates}
-    rows: dict[tuple[str, str], dict[str, str]] = {}
+    for claims, _ in read.values():  # a part named after the Q-learning arm is the same part under each arm
+        if claims is not None:
+            claims["part"] = claims["part"].map(arm_free)
+    claims_order: dict[str, dict[str, str]] = {}
+    parts: dict[str, list[str]] = {}
     for claims, _ in read.values():
         if claims is None:
             continue
         for row in claims.itertuples(index=False):
             if row.family == "thesis" or row.claim in (*CARRIED_CLAIMS, CHAIN_CLAIM):
-                rows.setdefault((row.claim, row.part), {"section": row.section, "family": row.family})
+                claims_order.setdefault(row.claim, {"section": row.section, "family": row.family})
+                if row.part and row.part not in parts.setdefault(row.claim, []):
+                    parts[row.claim].append(row.part)
     table = []
-    for (claim, part), info in rows.items():
-        entry = {"section": info["section"], "claim": claim, "part": part, "family": info["family"]}
-        for name, (claims, progress) in read.items():
-            if claims is None:
-                entry[name] = NOT_RUN
-                continue
-            match = claims[(claims["claim"] == claim) & (claims["part"] == part)]
-            if len(match):
-                entry[name] = _cell(match.iloc[0])
-            elif progress.get(info["section"]):
-                entry[name] = progress[info["section"]]
-            elif info["section"] in progress:
-                entry[name] = NOT_TESTED
-            else:  # the report does not have the section: its experiment was not run into that folder
-                entry[name] = NOT_RUN
-        table.append(entry)
+    for claim, info in claims_order.items():
+        for part in ("", *parts.get(claim, [])):  # each claim, then its parts
+            entry = {"section": info["section"], "claim": claim, "part": part, "family": info["family"]}
+            for name, (claims, progress) in read.items():
+                entry[name] = _verdict_cell(claims, progress, claim, part, info["section"])
+            table.append(entry)
     columns = ["section", "claim", "part", "family", *read]
     return pd.DataFrame(table, columns=columns)
 
