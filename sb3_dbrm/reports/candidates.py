@@ -252,7 +252,8 @@ def _shared_markdown(table: pd.DataFrame, names: list[str]) -> list[str]:
         "",
         f"Not the rule's fit (rule 4 compares candidates with every run done): the same counts over the {len(shared)}"
         f" counted claims that {', '.join(f'`{name}`' for name in present)} have all done"
-        f" ({'; '.join(shared['claim'])}).",
+        f" ({'; '.join(shared['claim'])}). A report with sections still to run corrects each family over fewer"
+        " tests, so its verdicts here can only get stricter when the rest is run.",
         "",
         "| candidate | claims | reproduced | not reproduced | undecided | score |",
         "|---|---:|---:|---:|---:|---:|",
