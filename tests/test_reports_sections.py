@@ -60,3 +60,39 @@ def test_report_modules_do_not_import_each_other():
         source = (REPOSITORY / "sb3_dbrm" / "reports" / f"{name}.py").read_text()
         other = {"thesis": "factors", "factors": "thesis"}[name]
         assert f"sb3_dbrm.reports.{other}" not in source and f"from sb3_dbrm.reports import {other}" not in source
+
+
+def test_the_value_error_claim_compares_q0_with_mc0_on_every_env():
+    import numpy as np
+    import pandas as pd
+
+    from sb3_dbrm.reports.claims import NOT_REPRODUCED, REPRODUCED, decide
+    from sb3_dbrm.reports.thesis import value_error_claim
+
+    rng = np.random.default_rng(0)
+
+    def frame(q_error: float, dbrm_error: float) -> pd.DataFrame:
+        rows = [
+            dict(
+                run_id=f"{algo}_{env}_{seed}",
+                algo=algo,
+                env=env,
+                seed=seed,
+                timestep=100,
+                mc_return=0.0,
+                mc0=-50.0,
+                q0=-50.0 + error * (1 + 0.05 * rng.standard_normal()),
+            )
+            for env in ("CartPole-v1", "Acrobot-v1")
+            for algo, error in (("dqn", q_error), ("dbrm", dbrm_error))
+            for seed in range(10)
+        ]
+        return pd.DataFrame(rows)
+
+    (further,) = decide([value_error_claim(frame(40.0, 5.0), "dqn", "DQN")])
+    assert further.verdict == REPRODUCED and [part.claim for part in further.parts] == [
+        "CartPole-v1: Q-learning's |q0 - mc0| above DBRM's",
+        "Acrobot-v1: Q-learning's |q0 - mc0| above DBRM's",
+    ]
+    (closer,) = decide([value_error_claim(frame(5.0, 40.0), "dqn", "DQN")])
+    assert closer.verdict == NOT_REPRODUCED

@@ -10,6 +10,7 @@ from sb3_dbrm.reports.claims import (
     ALPHA,
     CAPS,
     PLAN_DATE,
+    Claim,
     Verdict,
     all_of,
     below,
@@ -125,9 +126,45 @@ def onpolicy_section(frame: pd.DataFrame, out: Path) -> Section:
         for env in _envs(frame)
     ]
     claims.append(all_of("DBRM reaches a lower L_D(f;f) than Q-learning", parts, "on every environment"))
+    if {"q0", "mc0"} <= set(frame.columns) and final_rows(frame)["q0"].notna().all():
+        claims.append(value_error_claim(frame, q, q_name))
     text = final_table(frame) + "\nDiagnostics of the final models (defined in the factor study's section):\n\n"
     text += diagnostics_table(frame, ("env", "algo"))
     return Section(TITLES["onpolicy"], "fig4_1_onpolicy.png", text, claims)
+
+
+VALUE_ERROR_CLAIM = "Q-learning's Q is further from the true values than DBRM's (|q0 - mc0| at the initial states)"
+
+
+def value_error_claim(frame: pd.DataFrame, q: str, q_name: str) -> Claim:
+    """
+    Thesis §4.1.6: "the functions learned by Q-learning are further away from Q* than DBRM". Q* is not known; the
+    final model's error at the initial states stands for it: |q0 - mc0|, mean max_a Q(s0, a) against the discounted
+    return its ε = 0.02 policy collects from there (a lower bound of V*, near it for a policy that learned). On every
+    env, Q-learning's error above DBRM's by the residual fold (log10 values), unpaired (each arm its own runs).
+
+    :param frame: tidy results of the on-policy sweep, with the final models' ``q0`` and ``mc0``
+    :param q: the Q-learning arm's ``algo``
+    :param q_name: its name
+    :return: the claim
+    """
+    parts = []
+    for env in _envs(frame):
+        errors = {
+            algo: np.abs(_finals(frame, "q0", env=env, algo=algo) - _finals(frame, "mc0", env=env, algo=algo))
+            for algo in (q, "dbrm")
+        }
+        parts.append(
+            greater(
+                f"{env}: Q-learning's |q0 - mc0| above DBRM's",
+                errors[q],
+                errors["dbrm"],
+                (q_name, "DBRM"),
+                log=True,
+                cap=ONLINE,
+            )
+        )
+    return all_of(VALUE_ERROR_CLAIM, parts, "on every environment")
 
 
 def noise_section(frame: pd.DataFrame, out: Path) -> Section:
