@@ -223,7 +223,9 @@ def test_before_every_run_is_done_the_shared_claims_are_compared_apart_from_the_
     assert "Not the rule's fit" in section
     assert "| `one` | 1 | 0 | 1 | 0 | -1 |" in section and "| `half` | 1 | 1 | 0 | 0 | 1 |" in section
     # the rule itself waits: only `one` has every run done
-    assert "the best fit is `one`" in report and "Not yet comparable: `half`" in report
+    assert "Only `one` has every run done, so the rule compares no two candidates yet" in report
+    assert "`one` (β = 1): 1 of 3 claims reproduced" in report
+    assert "Not yet comparable: `half`" in report
 
 
 def test_the_docs_numbers_of_the_rerun_factor_arm_are_the_committed_results():

@@ -216,7 +216,12 @@ def conclusion(fit: pd.DataFrame, table: pd.DataFrame, descriptions: dict[str, s
     best = complete.iloc[0]
     ties = complete[(complete["score"] == best["score"]) & (complete["reproduced"] == best["reproduced"])]
     ranked = "; ".join(describe(row) for _, row in complete.iterrows())
-    if len(ties) > 1:
+    if len(complete) == 1:
+        lines.append(
+            f"Only `{best['candidate']}` has every run done, so the rule compares no two candidates yet (the counts"
+            f" over the claims the candidates share so far are below, apart from the rule): {ranked}."
+        )
+    elif len(ties) > 1:
         lines.append(f"Among the candidates with every run done, no one fits best: {ranked}.")
     else:
         lines.append(f"Among the candidates with every run done, the best fit is {ranked.split('; ')[0]}.")
@@ -226,7 +231,8 @@ def conclusion(fit: pd.DataFrame, table: pd.DataFrame, descriptions: dict[str, s
             lines.append(f"Against {describe(other)}, the claims decided one way under each: {what}.")
     if best["not_reproduced"] > 0:
         lines.append(
-            f"Even the best fit leaves {best['not_reproduced']} of the thesis's claims not reproduced: no candidate"
+            f"{'Even the best fit' if len(complete) > 1 else 'It'} leaves {best['not_reproduced']} of the thesis's claims"
+            " not reproduced: no candidate"
             " with every run done fits every claim."
         )
     if not waiting.empty:
