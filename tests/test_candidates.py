@@ -267,3 +267,26 @@ def test_a_part_named_after_the_q_learning_arm_is_one_row_under_dqn_and_double_d
     table = candidates_frame((Candidate("dqn", "", tmp_path / "dqn"), Candidate("double", "", tmp_path / "double")))
     assert table["part"].tolist() == ["", "Acrobot-v1: Q-learning's L_D(f; f) above DBRM's"]
     assert table[["dqn", "double"]].values.tolist() == [[REPRODUCED, NOT_REPRODUCED]] * 2
+
+
+@pytest.mark.slow
+def test_a_semigradient_reproduction_reuses_the_base_runs_and_trains_dbrm_at_beta_zero(tmp_path, capsys):
+    base, candidate = tmp_path / "smoke", tmp_path / "semigradient_smoke"
+    assert main(["onpolicy", "--profile", "smoke", "--out", str(base), "--workers", "1", "--no-progress"]) == 0
+    args = ["onpolicy", "chain", "--profile", "semigradient_smoke", "--out", str(candidate), "--workers", "1"]
+    assert main([*args, "--no-progress", "--reuse-from", str(base)]) == 0
+    out = capsys.readouterr().out
+    n_dqn = sum(run.algo == "dqn" for run in profile_spec("onpolicy", "smoke").runs)
+    assert f"--reuse-from: {n_dqn} finished runs of {base} (profile smoke) copied to {candidate}" in out
+    theirs, mine = (pd.read_csv(folder / RESULTS_FILE).set_index(["run_id", "timestep"]) for folder in (base, candidate))
+    dqn = mine[mine["algo"] == "dqn"]
+    pd.testing.assert_frame_equal(dqn, theirs.loc[dqn.index])  # copied, not trained again
+    dbrm = mine[mine["algo"] == "dbrm"]
+    assert len(dbrm) == len(theirs[theirs["algo"] == "dbrm"])
+    assert not np.allclose(dbrm["loss"].dropna(), theirs.loc[dbrm.index, "loss"].dropna())  # β = 0 trains otherwise
+    report = (candidate / "REPORT.md").read_text()
+    assert "A semi-gradient candidate of the `smoke` profile" in report
+    assert "DBRM's residual weight β = 0" in report  # the chain MDP at β = 0
+    sections = pd.read_csv(candidate / "sections.csv", keep_default_na=False)
+    assert sections["section"].tolist() == ["On-policy (Fig. 4.1)", "Chain MDP (Fig. 4.4)"]
+    assert (sections["progress"] == "").all()
