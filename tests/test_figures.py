@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_dbrm.reports import figures, thesis
+from sb3_dbrm.reports import figures, pnorm, thesis
 
 
 def _runs(ps=(10.0, 2.0, 6.0), seeds: int = 3, steps=(0, 1000, 2000), env: str = "Acrobot-v1") -> pd.DataFrame:
@@ -83,10 +83,10 @@ def test_what_ran_comes_from_the_data():
 
 
 def test_the_pnorm_section_titles_its_figure_with_the_length_that_ran(tmp_path, drawn):
-    thesis.pnorm_section(_runs(steps=(0, 1_000_000, 2_500_000)), tmp_path)
+    pnorm.pnorm_section(_runs(steps=(0, 1_000_000, 2_500_000)), tmp_path)
     title = drawn[0]._suptitle.get_text()
     assert "2 500 000 gradient steps" in title and "Fig. B.1's length" in title and "10 000 000" in title
     drawn.clear()
-    thesis.pnorm_section(_runs(steps=(0, 30_000, 60_000)), tmp_path)
+    pnorm.pnorm_section(_runs(steps=(0, 30_000, 60_000)), tmp_path)
     title = drawn[0]._suptitle.get_text()
     assert "60 000 gradient steps" in title and "Fig. B.1: 2 500 000" in title

@@ -19,7 +19,7 @@ from sb3_dbrm.experiments.reproduce import main
 from sb3_dbrm.experiments.settings import setting_changes
 from sb3_dbrm.experiments.spec import parse_spec
 from sb3_dbrm.experiments.spec_checks import SpecError
-from sb3_dbrm.reports import thesis
+from sb3_dbrm.reports import pnorm, thesis
 from sb3_dbrm.reports.claims import NOT_REPRODUCED, REPRODUCED, UNDERPOWERED, decide
 
 FINAL = {  # (env, algo) -> final return: DBRM wins CartPole, ties Acrobot, loses MountainCar
@@ -114,7 +114,7 @@ def test_pnorm_claim(tmp_path):
         _grid({("Acrobot-v1", "pnorm_dbrm"): value}, {"pnorm_dbrm": 0.1}, extra={"p": p})
         for p, value in {2: -500.0, 6: -300.0, 10: -150.0}.items()
     ]
-    section = thesis.pnorm_section(pd.concat(frames), tmp_path)
+    section = pnorm.pnorm_section(pd.concat(frames), tmp_path)
     assert list(_verdicts(section).values()) == [REPRODUCED]
 
 
@@ -519,7 +519,7 @@ def test_the_pnorm_section_tells_seeds_failing_at_every_p_from_those_failing_at_
         for (seed, p), value in finals.items()
         for t in (0, 1)
     ]
-    section = thesis.pnorm_section(pd.DataFrame(rows), tmp_path)
+    section = pnorm.pnorm_section(pd.DataFrame(rows), tmp_path)
     table = section.markdown.split("**Acrobot-v1**, final MC return per seed", 1)[1]
     assert "| seed | p = 2 | p = 6 | p = 10 |" in table
     assert "| 2 | -450.0 (-52.0 / -60.0) | -120.0 (-56.0 / -60.0) | -120.0 (-60.0 / -60.0) |" in table

@@ -434,7 +434,7 @@ def test_a_recorded_run_trained_again_for_its_model_is_checked_against_its_recor
 
 
 def test_the_pnorm_section_says_what_it_covers_of_the_thesis_before_and_after_its_runs(tmp_path):
-    from sb3_dbrm.reports.thesis import pnorm_scope
+    from sb3_dbrm.reports.pnorm import pnorm_scope
 
     text = pnorm_scope(2_500_000, 90, 30)
     assert "90 runs are 2 500 000 gradient steps long, the length of the thesis's Fig. B.1" in text

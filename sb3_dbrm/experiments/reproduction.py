@@ -82,7 +82,7 @@ class Reproduction(ReproductionRuns):
         if experiment in SECTION_RUNS:
             detail += " (of the runs it reads)"
         if experiment == "pnorm":  # what the runs will cover, said before they are done
-            from sb3_dbrm.reports.thesis import pnorm_scope
+            from sb3_dbrm.reports.pnorm import pnorm_scope
 
             pnorm_runs = self.specs["pnorm"].runs
             top = max(run.extra.get("p", 2.0) for run in pnorm_runs)
@@ -112,7 +112,9 @@ class Reproduction(ReproductionRuns):
             collector = ALGORITHMS[dataset.algo].__name__ if dataset is not None else "DQN"
             return thesis.offline_section(frame, self.sweep("onpolicy"), self.out, collector)
         if experiment == "pnorm":
-            return thesis.pnorm_section(self.sweep("pnorm"), self.out)
+            from sb3_dbrm.reports.pnorm import pnorm_section
+
+            return pnorm_section(self.sweep("pnorm"), self.out)
         if experiment == "drift":
             drift = self.drift()
             if drift is None:
