@@ -70,8 +70,9 @@ def reuse_record(
 
     results = pd.concat([frame for frame in (mine.results, taken(theirs.results)) if not frame.empty], ignore_index=True)
     seconds = {**{key: value for key, value in theirs.seconds.items() if key in keys}, **mine.seconds}
-    bias = mine.bias if theirs.bias.empty else taken(theirs.bias)
-    if not mine.bias.empty and not theirs.bias.empty:
-        bias = pd.concat([mine.bias, bias], ignore_index=True)
-    write_record(Path(out), results, seconds, bias.drop_duplicates(subset=KEY, keep="first"), mine.drift)
+    biases = [
+        frame for frame in (mine.bias, taken(theirs.bias) if len(theirs.bias) else None) if frame is not None and len(frame)
+    ]
+    bias = pd.concat(biases, ignore_index=True).drop_duplicates(subset=KEY, keep="first") if biases else None
+    write_record(Path(out), results, seconds, bias, mine.drift)
     return len(keys)
