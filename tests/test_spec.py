@@ -126,3 +126,15 @@ def test_head_ablation_spec_takes_the_deepq_head_apart_one_piece_at_a_time():
         assert variant.pop("net_arch") == [64, 64] and variant.pop("activation_fn") == "tanh"
         changed = {key for key in full if key in variant and variant[key] != full[key]}
         assert changed, f"{variant} is the full head"
+
+
+def test_a_grid_key_named_like_a_results_column_is_refused():
+    # `loss` is a DBRM hyperparameter, and also the results table's mean training loss, which would overwrite it
+    grid = {"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": [0], "loss": ["squared", "huber"]}
+    with pytest.raises(SpecError, match=r"grid\.loss: a column of the results table has this name"):
+        parse_spec(spec(grid=grid))
+    # as a hyperparameter it reaches the runs, and a grid key with a free name still becomes a column
+    grid = {"algo": ["dbrm"], "env": ["CartPole-v1"], "seed": [0], "batch_size": [32, 64]}
+    runs = parse_spec(spec(grid=grid, hyperparams={"dbrm": {"loss": "huber"}})).runs
+    assert [run.hyperparams["loss"] for run in runs] == ["huber", "huber"]
+    assert [run.extra for run in runs] == [{"batch_size": 32}, {"batch_size": 64}]

@@ -31,6 +31,8 @@ from sb3_dbrm.experiments.tables import RESULTS_SCHEMA, read_table
 RESULTS_FILE = "results.csv"
 TRAIN_SCALARS = {"loss": "train/loss", "bellman_residual": "train/bellman_residual"}
 DIAGNOSTICS = ("action_gap", "q0", "mc0")
+# every column a run's rows have besides the grid's extra keys (which must not take one of these names)
+RESULT_COLUMNS = (*RESULTS_SCHEMA, "terminations", *DIAGNOSTICS)
 
 
 def read_scalars(tb_dir: str | os.PathLike) -> pd.DataFrame:

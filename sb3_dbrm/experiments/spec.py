@@ -17,6 +17,7 @@ import yaml
 
 from sb3_dbrm import DSBRM
 from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig, SweepSpec
+from sb3_dbrm.experiments.results import RESULT_COLUMNS
 from sb3_dbrm.experiments.spec_checks import (
     ALGORITHMS,
     RESERVED_HYPERPARAMS,
@@ -155,6 +156,12 @@ def parse_spec(raw: Any, default_name: str = "sweep") -> SweepSpec:
             raise SpecError(f"grid.seed: expected non-negative integers, got {seed!r}")
     extra_keys = [key for key in values if key not in GRID_KEYS]
     for key in extra_keys:
+        if key in RESULT_COLUMNS:  # the results table has a column of that name (``loss``: the mean training loss)
+            raise SpecError(
+                f"grid.{key}: a column of the results table has this name, so the grid's value would be lost; "
+                f"give {key!r} in `hyperparams` and write one spec per value (grid keys may not be any of: "
+                f"{', '.join(RESULT_COLUMNS)})"
+            )
         for algo in values["algo"]:
             if key not in inspect.signature(ALGORITHMS[algo].__init__).parameters or key in RESERVED_HYPERPARAMS:
                 accepting = [name for name, cls in ALGORITHMS.items() if key in inspect.signature(cls.__init__).parameters]

@@ -1,5 +1,6 @@
 # The defaults study's stage 2 (docs/defaults.md): stage 1's winner 'dueling_explore' (batch 32, squared loss) and
-# its three variants, batch 128 and/or the Huber loss, on Acrobot-v1 at 100000 steps. DBRM throughout (residual weight 1).
+# its variant with batch 128, at the squared loss (defaults2_acrobot_huber.yml: both at the Huber loss),
+# on Acrobot-v1 at 100000 steps. DBRM throughout (residual weight 1).
 #   python -m sb3_dbrm run sb3_dbrm/experiments/specs/defaults2_acrobot.yml --out results/defaults2/runs
 name: defaults2_acrobot
 mode: online
@@ -13,7 +14,6 @@ grid:
   env: [Acrobot-v1]
   noise_level: [0.0]
   batch_size: [32, 128]
-  loss: [squared, huber]
   seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
 hyperparams:
   dbrm:
@@ -28,4 +28,5 @@ hyperparams:
     exploration_final_eps: 0.02
     max_grad_norm: 10
     residual_weight: 1.0
+    loss: squared
     policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, dueling: true, head_net_arch: [], head_init: glorot}
