@@ -81,10 +81,15 @@ def collect(args: argparse.Namespace) -> None:
 
 def confirm_run(settings: str, env_id: str, seed: int) -> dict[str, object]:
     """Train the SB3 class at its defaults (or the thesis's settings) on a held-out seed, then its greedy score."""
-    th.set_num_threads(1)
     # "defaults": the study's winner, which were the class defaults while the confirmation ran (it failed rule 4,
     # and the class defaults went back to the thesis's): given explicitly, so that a resumed run trains the same
     kwargs = dict(DUELING_EXPLORE_HYPERPARAMS) if settings == "defaults" else dict(THESIS_HYPERPARAMS)
+    return train_and_score(settings, kwargs, env_id, seed)
+
+
+def train_and_score(settings: str, kwargs: dict, env_id: str, seed: int) -> dict[str, object]:
+    """``DBRM("MlpPolicy", env_id, seed=seed, **kwargs)`` trained for the env's budget, then 20 greedy episodes."""
+    th.set_num_threads(1)
     timesteps = rule.BUDGETS[env_id]
     start = time.perf_counter()
     model = DBRM("MlpPolicy", env_id, seed=seed, device="cpu", **kwargs).learn(timesteps)
@@ -153,9 +158,9 @@ def summary_table(summary: pd.DataFrame) -> list[str]:
     return lines
 
 
-def curves(study: pd.DataFrame, path: Path) -> None:
-    figure, axes = plt.subplots(1, len(rule.ENVS), figsize=(15, 4))
-    for axis, env in zip(axes, rule.ENVS, strict=True):
+def curves(study: pd.DataFrame, path: Path, envs: tuple[str, ...] = rule.ENVS) -> None:
+    figure, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 4))
+    for axis, env in zip(axes, envs, strict=True):
         rows = study[(study["env"] == env) & (study["algo"].isin(["dbrm", "dqn"]))]
         for (algo, candidate), group in rows.groupby(["algo", "candidate"], sort=False):
             by_step = group.groupby("timestep")["score"]
@@ -164,7 +169,8 @@ def curves(study: pd.DataFrame, path: Path) -> None:
             # every seed, faint: the mean hides a split into learners and non-learners
             for _, seed_rows in group.groupby("seed"):
                 axis.plot(seed_rows["timestep"], seed_rows["score"], color=axis.lines[-1].get_color(), alpha=0.12)
-        axis.set_title(f"{env}: greedy return, 20 episodes (n = 10 seeds)")
+        n = rows["seed"].nunique()
+        axis.set_title(f"{env}: greedy return, 20 episodes (n = {n} seeds)")
         axis.set_xlabel("environment steps")
         axis.axhline(rule.LEARNED[env], color="gray", linestyle=":", linewidth=1)
     axes[0].set_ylabel("return (mean over seeds; faint: each seed)")
@@ -174,11 +180,13 @@ def curves(study: pd.DataFrame, path: Path) -> None:
     plt.close(figure)
 
 
-def confirmation_verdict(confirm_frame: pd.DataFrame) -> str:
-    """Rule 4 on the Acrobot runs so far: met, failed, or still open."""
-    acrobot = confirm_frame[(confirm_frame["settings"] == "defaults") & (confirm_frame["env"] == "Acrobot-v1")]
+def confirmation_verdict(
+    confirm_frame: pd.DataFrame, settings: str = "defaults", seeds: tuple[int, ...] = CONFIRM_SEEDS, name: str = "Rule 4"
+) -> str:
+    """Rule 4 (stage 2: rule 3) on the Acrobot runs so far: met, failed, or still open."""
+    acrobot = confirm_frame[(confirm_frame["settings"] == settings) & (confirm_frame["env"] == "Acrobot-v1")]
     n, learned = len(acrobot), int((acrobot["score"] >= rule.LEARNED["Acrobot-v1"]).sum())
-    total = len(CONFIRM_SEEDS)
+    total = len(seeds)
     needed = int(rule.MIN_ACROBOT_LEARNED * total)
     if learned >= needed:
         state = "**met**"
@@ -186,7 +194,7 @@ def confirmation_verdict(confirm_frame: pd.DataFrame) -> str:
         state = "**not met**: the defaults fail the bar on held-out seeds"
     else:
         state = f"open: {total - n} runs to go"
-    return f"Rule 4 (Acrobot-v1, {learned} of {n} run at -150 or more; the bar is {needed} of {total}): {state}."
+    return f"{name} (Acrobot-v1, {learned} of {n} run at -150 or more; the bar is {needed} of {total}): {state}."
 
 
 def report(args: argparse.Namespace) -> None:

@@ -1,5 +1,6 @@
 """DBRM's defaults (docs/defaults.md): the study's network, the thesis's settings one argument away, old files."""
 
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -164,3 +165,52 @@ def test_the_readme_table_is_the_committed_confirmation():
     start, end = "<!-- defaults-table:start -->\n", "<!-- defaults-table:end -->"
     table = readme[readme.index(start) + len(start) : readme.index(end)].strip().splitlines()
     assert table == rule.confirm_lines(pd.read_csv(ROOT / "results" / "defaults" / "confirm.csv"))
+
+
+# ---- stage 2's rule (docs/defaults.md, stage 2) -----------------------------------------------------------------
+
+
+def stage2_cells(cartpole: float, acrobot_learned: int) -> dict[str, list[float]]:
+    return {"CartPole-v1": [cartpole] * 10, "Acrobot-v1": [-90.0] * acrobot_learned + [-500.0] * (20 - acrobot_learned)}
+
+
+def stage2_summary(**learned: tuple[float, int]) -> pd.DataFrame:
+    table = {name: stage2_cells(*learned.get(name, (300.0, 16))) for name in rule.STAGE2_CANDIDATES}
+    return rule.summarize(scores(table))
+
+
+def test_stage2_takes_the_most_acrobot_learners_among_the_admissible():
+    summary = stage2_summary(de_batch128=(300.0, 18), de_huber=(300.0, 19), de_batch128_huber=(100.0, 20))
+    choice = rule.choose_stage2(summary, thesis_cartpole_iqm=179.1)
+    # 20 of 20 learned, but CartPole 100 is below 179.1 - 22.65: not admissible
+    assert choice.admissible == {"dueling_explore": False, "de_batch128": True, "de_huber": True, "de_batch128_huber": False}
+    assert choice.winner == "de_huber" and choice.met_bar
+    assert "fails" in choice.reasons["de_batch128_huber"] and "16 of 20" in choice.reasons["dueling_explore"]
+
+
+def test_stage2_breaks_a_tie_toward_fewer_changes_and_admits_no_one_below_18_of_20():
+    summary = stage2_summary(de_huber=(300.0, 19), de_batch128_huber=(300.0, 19))
+    assert rule.choose_stage2(summary, 179.1).winner == "de_huber"
+    summary = stage2_summary(de_batch128=(300.0, 17))
+    choice = rule.choose_stage2(summary, 179.1)
+    assert not choice.met_bar and not any(choice.admissible.values())
+
+
+def test_stage2_candidates_are_dueling_explore_with_one_change_each():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import defaults_stage2
+    finally:
+        sys.path.pop(0)
+    assert [defaults_stage2.candidate_of(batch, loss) for batch, loss in [(32, "squared"), (128, "huber")]] == [
+        "dueling_explore",
+        "de_batch128_huber",
+    ]
+    kwargs = defaults_stage2.winner_kwargs("de_batch128")
+    assert kwargs == {**DUELING_EXPLORE_HYPERPARAMS, "batch_size": 128}
+    assert DBRM("MlpPolicy", "CartPole-v1", **kwargs).residual_weight == 1.0  # DBRM, not a residual algorithm
+    # each sweep's runs are the candidates' (the spec's loss, the grid's batch sizes) with dueling_explore's rest
+    for sweep, loss in defaults_stage2.SWEEPS.items():
+        for run in load_spec(str(SPECS / f"{sweep}.yml")).runs:
+            name = defaults_stage2.candidate_of(run.hyperparams["batch_size"], run.hyperparams["loss"])
+            assert name in rule.STAGE2_CANDIDATES and run.hyperparams["loss"] == loss

@@ -133,6 +133,52 @@ def choose(summary: pd.DataFrame, algo: str = "dbrm", candidates: tuple[str, ...
     return Choice(algo, winner, admissible, mean_normalized, met_bar, reasons)
 
 
+# stage 2 (docs/defaults.md): the candidates in the tie-break order, each a change to stage 1's winner
+STAGE2_CANDIDATES: dict[str, dict[str, object]] = {
+    "dueling_explore": {},
+    "de_batch128": {"batch_size": 128},
+    "de_huber": {"loss": "huber"},
+    "de_batch128_huber": {"batch_size": 128, "loss": "huber"},
+}
+
+
+def choose_stage2(summary: pd.DataFrame, thesis_cartpole_iqm: float, algo: str = "dbrm") -> Choice:
+    """
+    Stage 2's rule (``docs/defaults.md``): admissible when at least 90% of the Acrobot runs learned (18 of 20) and the
+    CartPole IQM is no lower than stage 1's ``thesis`` candidate's minus :func:`cartpole_margin`; the admissible
+    candidate with the most Acrobot runs learned wins, a tie going to the earlier one in
+    :data:`STAGE2_CANDIDATES`. ``met_bar`` is ``False`` when none is admissible (the defaults stay the thesis's).
+
+    :param summary: :func:`summarize`'s table of stage 2's runs (CartPole-v1 and Acrobot-v1)
+    :param thesis_cartpole_iqm: stage 1's ``thesis`` candidate's CartPole-v1 IQM (its ``summary.csv``)
+    :param algo: the algorithm whose rows are compared
+    :return: the decision (``mean_normalized`` over CartPole-v1 and Acrobot-v1, for the report)
+    """
+    admissible, reasons, mean_normalized, learned_of = {}, {}, {}, {}
+    for candidate in STAGE2_CANDIDATES:
+        cells = {env: _cell(summary, candidate, algo, env) for env in ("CartPole-v1", "Acrobot-v1")}
+        mean_normalized[candidate] = float(np.mean([cell["normalized"] for cell in cells.values()]))
+        learned, n = int(cells["Acrobot-v1"]["learned"]), int(cells["Acrobot-v1"]["n"])
+        learned_of[candidate] = learned
+        cartpole = float(cells["CartPole-v1"]["iqm"])
+        acrobot_ok = learned >= MIN_ACROBOT_LEARNED * n
+        cartpole_ok = cartpole >= thesis_cartpole_iqm - cartpole_margin()
+        admissible[candidate] = bool(acrobot_ok and cartpole_ok)
+        reasons[candidate] = (
+            f"Acrobot {learned} of {n} learned ({'passes' if acrobot_ok else 'fails'} the 90% bar); CartPole IQM "
+            f"{cartpole:.1f} against the thesis candidate's {thesis_cartpole_iqm:.1f} - {cartpole_margin():.1f} "
+            f"({'passes' if cartpole_ok else 'fails'})"
+        )
+    pool = [candidate for candidate in STAGE2_CANDIDATES if admissible[candidate]]
+    if not pool:
+        best = max(learned_of.values())
+        winner = next(candidate for candidate in STAGE2_CANDIDATES if learned_of[candidate] == best)
+        return Choice(algo, winner, admissible, mean_normalized, False, reasons)
+    best = max(learned_of[candidate] for candidate in pool)
+    winner = next(candidate for candidate in pool if learned_of[candidate] == best)
+    return Choice(algo, winner, admissible, mean_normalized, True, reasons)
+
+
 def takes_winner(summary: pd.DataFrame, algo: str, winner: str) -> tuple[bool, str]:
     """
     Rule 5: PNormDBRM or DSBRM takes the DBRM winner's settings when, on its own rows, their mean normalized score is
@@ -172,8 +218,11 @@ def confirm_lines(confirm_frame: pd.DataFrame) -> list[str]:
         group = group.sort_values("seed")
         estimate = iqm_ci(group["score"].to_numpy(dtype=float))
         learned = int((group["score"] >= LEARNED[env]).sum())
-        # "defaults" rows were run at the class defaults of their day: the study's winner, `dueling_explore`
-        name = "`dueling_explore` (`**DUELING_EXPLORE_HYPERPARAMS`)" if settings == "defaults" else "thesis"
+        # "defaults" rows were run at the class defaults of their day: the study's winner, `dueling_explore`; stage 2's
+        # rows are named by their candidate
+        name = {"defaults": "`dueling_explore` (`**DUELING_EXPLORE_HYPERPARAMS`)", "thesis": "thesis"}.get(
+            settings, f"`{settings}`"
+        )
         scores = ", ".join(f"{value:.0f}" for value in group["score"])
         lines.append(
             f"| {name} | {env} ({BUDGETS[env] // 1000}k) | {len(group)} | {estimate.value:.1f} "
