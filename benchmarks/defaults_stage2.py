@@ -107,16 +107,25 @@ def confirm(args: argparse.Namespace) -> None:
 
 
 def control_lines(study: pd.DataFrame) -> list[str]:
-    """The control's seeds 0-9 against stage 1's runs of the same settings and seeds: the fleet is deterministic."""
+    """The control's seeds 0-9 against stage 1's runs of the same settings and seeds."""
     stage1 = final_scores(pd.read_csv(STAGE1 / "study.csv"))
     stage1 = stage1[(stage1["candidate"] == "dueling_explore") & (stage1["algo"] == "dbrm")]
     ours = final_scores(study)
     ours = ours[(ours["candidate"] == "dueling_explore") & (ours["seed"] < 10)]
     joined = ours.merge(stage1, on=["env", "seed"], suffixes=("", "_stage1"))
-    same = int((joined["score"] == joined["score_stage1"]).sum())
+    parts = []
+    for env, rows in joined.groupby("env", sort=False):
+        bar = rule.LEARNED[env]
+        parts.append(
+            f"{env}: {int((rows['score'] == rows['score_stage1']).sum())} of {len(rows)} final scores equal, "
+            f"{int((rows['score'] >= bar).sum())} learned here against {int((rows['score_stage1'] >= bar).sum())} "
+            f"in stage 1, mean {rows['score'].mean():.1f} against {rows['score_stage1'].mean():.1f}"
+        )
     return [
-        f"The control's {len(joined)} runs on seeds 0 to 9 against stage 1's runs of the same settings and seeds: "
-        f"{same} of {len(joined)} final scores are equal."
+        "The control on seeds 0 to 9 against stage 1's runs of the same settings and seeds: " + "; ".join(parts) + ". "
+        "Stage 1 ran before the fleet's DBRM update was made its SB3 class's bit for bit (2026-12-22, commit 8cb4823), "
+        "which changed its float rounding, so equal runs were not expected: the control is a second sample of the "
+        "same settings."
     ]
 
 
