@@ -5,6 +5,7 @@
     python benchmarks/defaults_stage2.py collect             # the runs' returns -> results/defaults2/study.csv
     python benchmarks/defaults_stage2.py confirm --workers 2 # the rule's winner, the SB3 class, seeds 200-209
     python benchmarks/defaults_stage2.py report              # the rule applied -> results/defaults2/REPORT.md
+    python benchmarks/defaults_stage2.py readme [--write]    # the README's quick-start table, from confirm.csv
 
 ``confirm`` trains ``DBRM("MlpPolicy", env, seed=s, **WINNER)`` with ``WINNER`` stage 1's
 ``DUELING_EXPLORE_HYPERPARAMS`` and the rule's winner's change (:data:`sb3_dbrm.reports.defaults.STAGE2_CANDIDATES`),
@@ -185,6 +186,20 @@ def report(args: argparse.Namespace) -> None:
     print("\n".join(lines))
 
 
+README = Path("README.md")
+TABLE_START, TABLE_END = "<!-- defaults-table:start -->\n", "<!-- defaults-table:end -->"
+
+
+def readme(args: argparse.Namespace) -> None:
+    table = "\n".join(rule.confirm_lines(pd.read_csv(OUT / "confirm.csv")))
+    print(table)
+    if args.write:  # between the README's markers, where tests/test_defaults.py reads it back
+        text = README.read_text()
+        start, end = text.index(TABLE_START) + len(TABLE_START), text.index(TABLE_END)
+        atomic_write_bytes(README, (text[:start] + table + "\n" + text[end:]).encode())
+        print(f"wrote the table into {README}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -193,8 +208,10 @@ def main(argv: list[str] | None = None) -> None:
     confirm_parser.add_argument("--workers", type=int, default=2)
     confirm_parser.add_argument("--env", action="append", choices=ENVS, help="only this env (repeat for both)")
     commands.add_parser("report")
+    readme_parser = commands.add_parser("readme")
+    readme_parser.add_argument("--write", action="store_true", help="put the table into README.md, between its markers")
     args = parser.parse_args(argv)
-    {"collect": collect, "confirm": confirm, "report": report}[args.command](args)
+    {"collect": collect, "confirm": confirm, "report": report, "readme": readme}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,6 @@
     python benchmarks/defaults_study.py collect            # runs' final and intermediate returns -> study.csv
     python benchmarks/defaults_study.py confirm --workers 2   # held-out seeds, the SB3 class -> confirm.csv
     python benchmarks/defaults_study.py report             # the rule applied -> REPORT.md, defaults_curves.png
-    python benchmarks/defaults_study.py readme [--write]   # the README's quick-start table, from confirm.csv
 
 ``confirm`` trains ``DBRM("MlpPolicy", env, seed=s, **DUELING_EXPLORE_HYPERPARAMS)`` (the winner, the class defaults
 while it ran) on Acrobot-v1 and CartPole-v1, on seeds
@@ -269,20 +268,6 @@ def report(args: argparse.Namespace) -> None:
     print("\n".join(lines))
 
 
-README = Path("README.md")
-TABLE_START, TABLE_END = "<!-- defaults-table:start -->\n", "<!-- defaults-table:end -->"
-
-
-def readme(args: argparse.Namespace) -> None:
-    table = "\n".join(rule.confirm_lines(pd.read_csv(OUT / "confirm.csv")))
-    print(table)
-    if args.write:  # between the README's markers, where tests/test_defaults.py reads it back
-        text = README.read_text()
-        start, end = text.index(TABLE_START) + len(TABLE_START), text.index(TABLE_END)
-        atomic_write_bytes(README, (text[:start] + table + "\n" + text[end:]).encode())
-        print(f"wrote the table into {README}")
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -290,10 +275,8 @@ def main(argv: list[str] | None = None) -> None:
     confirm_parser = commands.add_parser("confirm")
     confirm_parser.add_argument("--workers", type=int, default=2)
     commands.add_parser("report")
-    readme_parser = commands.add_parser("readme")
-    readme_parser.add_argument("--write", action="store_true", help="put the table into README.md, between its markers")
     args = parser.parse_args(argv)
-    {"collect": collect, "confirm": confirm, "report": report, "readme": readme}[args.command](args)
+    {"collect": collect, "confirm": confirm, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":
