@@ -18,13 +18,15 @@ WORKERS=${WORKERS:-2}
 PY=${PY:-python}
 ZOO="$PY -m sb3_dbrm.zoo"
 
-DQN_CONF="$($ZOO hyperparams-path dqn)"   # the thesis's DQN settings: the same unsampled ones as dbrm.yml
+# the thesis's settings for both arms: the same unsampled hyperparameters (not dbrm.yml, DBRM's class defaults)
+DQN_CONF="$($ZOO hyperparams-path dqn)"
+DBRM_CONF="$($ZOO hyperparams-path dbrm_thesis)"
 mkdir -p "$OUT"
 names=()
 for spec in $ENVS; do
   IFS=: read -r env steps <<< "$spec"
   for algo in dbrm dqn; do
-    conf=()
+    conf=(-conf "$DBRM_CONF")
     if [ "$algo" = dqn ]; then conf=(-conf "$DQN_CONF"); fi
     names+=("$algo-$env")
     for seed in $(seq 1 "$WORKERS"); do   # the workers share one study; the sampler's seed differs, the trials' seeds do not

@@ -3,7 +3,7 @@
     python benchmarks/export_tuned.py --storage sqlite:///dbrm-tuning.db [--envs CartPole-v1 Acrobot-v1 MountainCar-v0]
                                       [--study-prefix dbrm-] [--out sb3_dbrm/hyperparams/dbrm_tuned.yml]
 
-Each entry is the env's entry of ``dbrm.yml`` (the thesis settings, which ``-optimize`` started from)
+Each entry is the env's entry of ``dbrm_thesis.yml`` (the thesis settings, which ``-optimize`` started from)
 with the best complete trial's parameters over it (through the sampler's converter, as ``--trial-id``
 would load them) and rl-zoo3's DQN budget as ``n_timesteps``. A comment above each entry records the
 study, the trial and its value, and how many trials the study holds.
@@ -49,10 +49,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--storage", required=True, help="the studies' Optuna storage (e.g. sqlite:///dbrm-tuning.db)")
     parser.add_argument("--envs", nargs="+", default=list(BUDGETS), choices=list(BUDGETS))
     parser.add_argument("--study-prefix", default="dbrm-")
-    parser.add_argument("--out", type=Path, default=Path(hyperparams_path("dbrm")).with_name("dbrm_tuned.yml"))
+    parser.add_argument("--out", type=Path, default=Path(hyperparams_path("dbrm_thesis")).with_name("dbrm_tuned.yml"))
     parser.add_argument("--header", default="", help="text for the file's opening comment (how the search was run)")
     args = parser.parse_args(argv)
-    base = yaml.safe_load(Path(hyperparams_path("dbrm")).read_text())
+    base = yaml.safe_load(Path(hyperparams_path("dbrm_thesis")).read_text())
     blocks = []
     for env_id in args.envs:
         study = optuna.load_study(study_name=f"{args.study_prefix}{env_id}", storage=args.storage)

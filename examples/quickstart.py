@@ -1,11 +1,11 @@
-"""Quick start: DBRM on Acrobot-v1 with the defaults study's settings, TensorBoard logs, then its greedy return.
+"""Quick start: DBRM at its defaults on Acrobot-v1, with TensorBoard logs, then its greedy return.
 
 python examples/quickstart.py [--env Acrobot-v1] [--timesteps 100000] [--tensorboard-log runs/] [--seed 0] [--thesis]
 tensorboard --logdir runs/
 
-The settings are the defaults study's winner (``DUELING_EXPLORE_HYPERPARAMS``: the thesis's, with a dueling head and
-deepq's ε schedule; still DBRM), not the class defaults, at which DBRM seldom learns Acrobot-v1: ``--thesis`` runs the
-class defaults, the thesis's settings (docs/defaults.md).
+The class defaults are the defaults study's winner (docs/defaults.md: the thesis's training settings with a dueling
+head, deepq's ε schedule and minibatches of 128; still DBRM). ``--thesis`` runs the thesis's own settings
+(``THESIS_HYPERPARAMS``), at which DBRM seldom learns Acrobot-v1.
 
 The evaluation: 20 greedy episodes (SB3's ``evaluate_policy``) on an env apart from the training one, seeded with
 10 000 + the training seed.
@@ -18,7 +18,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_dbrm import DBRM
-from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS
+from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 
 # what each env's returns mean: random play, and the bar of a learned policy (docs/defaults.md)
 SCALE = {
@@ -35,11 +35,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tensorboard-log", default="runs/")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--thesis", action="store_true", help="the class defaults (the thesis's settings) instead")
+    parser.add_argument("--thesis", action="store_true", help="the thesis's settings instead of the class defaults")
     args = parser.parse_args(argv)
 
-    # the thesis's training settings, a dueling head on its 64-64 tanh network, ε 1.0 → 0.02 over the first 10%
-    settings = {} if args.thesis else DUELING_EXPLORE_HYPERPARAMS
+    # the class defaults: the thesis's training settings, a dueling head on its 64-64 tanh network, ε 1.0 → 0.02 over
+    # the first 10% of the run, minibatches of 128
+    settings = THESIS_HYPERPARAMS if args.thesis else {}
     model = DBRM("MlpPolicy", args.env, tensorboard_log=args.tensorboard_log, seed=args.seed, verbose=0, **settings)
     model.learn(args.timesteps, progress_bar=False)
     # a separate env, seeded apart from the training one; greedy actions (SB3's evaluate_policy: no extras needed)
@@ -51,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
         f"DBRM on {args.env} after {args.timesteps} steps: greedy return {mean_return:.1f} ± {std_return:.1f} "
         f"over {args.eval_episodes} episodes" + (f" ({scale})" if scale else "")
     )
-    name = "the class defaults (the thesis's)" if args.thesis else "the defaults study's winner, dueling_explore"
+    name = "the thesis's (THESIS_HYPERPARAMS)" if args.thesis else "the class defaults (the defaults study's winner)"
     print(f"settings: {name}")
     print(f"TensorBoard logs in {model.logger.dir} (tensorboard --logdir {args.tensorboard_log})")
 

@@ -46,7 +46,9 @@ def _reference_grads(model, semi_gradient: bool, batch_size: int = 32) -> list[t
 
 
 def _all_close(a: list[th.Tensor], b: list[th.Tensor]) -> bool:
-    return all(th.allclose(x, y, rtol=1e-5, atol=1e-7) for x, y in zip(a, b, strict=True))
+    # float32 noise of the joint forward pass and the dueling head's mean (up to 5e-7 here), far below the next-state
+    # term's share of the gradient
+    return all(th.allclose(x, y, rtol=1e-5, atol=1e-6) for x, y in zip(a, b, strict=True))
 
 
 def test_dbrm_gradient_is_the_full_residual_gradient():

@@ -13,7 +13,12 @@ from torch import nn
 
 from sb3_dbrm import DBRM, DSBRM, PNormDBRM
 from sb3_dbrm.common.heads import QHeadNetwork
-from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS, THESIS_HYPERPARAMS, thesis_settings
+from sb3_dbrm.common.thesis import (
+    DEFAULTS_STUDY_HYPERPARAMS,
+    DUELING_EXPLORE_HYPERPARAMS,
+    THESIS_HYPERPARAMS,
+    thesis_settings,
+)
 from sb3_dbrm.experiments.runs import build_model, model_kwargs
 from sb3_dbrm.experiments.spec import load_spec
 from sb3_dbrm.reports import defaults as rule
@@ -33,25 +38,47 @@ def q_values(model: DBRM) -> np.ndarray:
         return model.policy.q_net(th.as_tensor(OBSERVATIONS)).numpy()
 
 
-@pytest.mark.parametrize("algo_class", [DBRM, PNormDBRM, DSBRM])
-def test_the_defaults_stay_the_thesis_settings(algo_class):
-    # the study's winner failed its confirmation on held-out seeds (docs/defaults.md, rule 4): no change
-    model = algo_class("MlpPolicy", "CartPole-v1", seed=0)
-    assert type(model.policy.q_net) is QNetwork and model.policy.net_arch == [64, 64]
-    assert model.policy.activation_fn is nn.Tanh
-    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 1.0)
-    for key in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma"):
-        assert getattr(model, key) == THESIS_HYPERPARAMS[key], key
-
-
 @pytest.mark.parametrize("algo_class", [DBRM, DSBRM])
-def test_the_studys_winner_is_one_argument_away_and_is_dbrm(algo_class):
-    model = algo_class("MlpPolicy", "CartPole-v1", seed=0, **DUELING_EXPLORE_HYPERPARAMS)
+def test_the_defaults_are_the_studys_winner(algo_class):
+    # docs/defaults.md's stage-2 winner, `de_batch128`: a dueling head on the thesis's trunk, deepq's ε schedule and
+    # minibatches of 128, confirmed on held-out seeds (results/defaults2/REPORT.md)
+    model = algo_class("MlpPolicy", "CartPole-v1", seed=0)
     q_net = model.policy.q_net
     assert isinstance(q_net, QHeadNetwork) and q_net.net_arch == [64, 64] and model.policy.activation_fn is nn.Tanh
     assert q_net.dueling and q_net.head_net_arch == [] and q_net.head_init == "glorot"
     assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (1.0, 0.02, 0.1)
-    # still DBRM: the full gradient through the next-state max
+    assert model.batch_size == 128
+    # DBRM stays DBRM: the full gradient through the next-state max
+    assert model.residual_weight == 1.0
+    # the rest is the thesis's training settings
+    for key in ("learning_rate", "buffer_size", "learning_starts", "gamma", "train_freq", "gradient_steps"):
+        assert getattr(model, key) == getattr(algo_class("MlpPolicy", "CartPole-v1", **THESIS_HYPERPARAMS), key), key
+
+
+@pytest.mark.parametrize("algo_class", [DBRM, DSBRM])
+def test_the_defaults_train_as_the_winners_settings_written_out(algo_class):
+    # what the confirmation ran (DEFAULTS_STUDY_HYPERPARAMS given explicitly) is what the defaults train, bit for bit
+    short = dict(learning_starts=100)
+    implicit = algo_class("MlpPolicy", "CartPole-v1", seed=3, **short).learn(300)
+    explicit = algo_class("MlpPolicy", "CartPole-v1", seed=3, **{**DEFAULTS_STUDY_HYPERPARAMS, **short}).learn(300)
+    for name, tensor in explicit.policy.state_dict().items():
+        assert th.equal(implicit.policy.state_dict()[name], tensor), name
+    # the stage-2 candidate's settings, as the screening's fleet runs and the confirmation built them
+    assert {**DUELING_EXPLORE_HYPERPARAMS, **rule.STAGE2_CANDIDATES["de_batch128"]} == DEFAULTS_STUDY_HYPERPARAMS
+
+
+def test_pnorm_dbrm_keeps_the_thesis_settings_which_the_study_did_not_change():
+    model = PNormDBRM("MlpPolicy", "CartPole-v1", seed=0)
+    assert type(model.policy.q_net) is QNetwork and model.policy.net_arch == [64, 64]
+    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 1.0)
+    assert model.batch_size == 32 and model.p == 10.0
+
+
+@pytest.mark.parametrize("algo_class", [DBRM, DSBRM])
+def test_stage_1s_winner_is_one_argument_away_and_is_dbrm(algo_class):
+    model = algo_class("MlpPolicy", "CartPole-v1", seed=0, **DUELING_EXPLORE_HYPERPARAMS)
+    q_net = model.policy.q_net
+    assert isinstance(q_net, QHeadNetwork) and q_net.dueling and model.batch_size == 32
     assert model.residual_weight == 1.0
     # the winner's settings are the study's spec's (the fleet's runs of candidate dueling_explore)
     spec = load_spec(str(SPECS / "defaults_dueling_explore.yml"))
@@ -60,13 +87,23 @@ def test_the_studys_winner_is_one_argument_away_and_is_dbrm(algo_class):
         assert kwargs[key] == value, key
 
 
-def test_the_defaults_train_as_0_1_did():
-    model = DBRM("MlpPolicy", "CartPole-v1", seed=0, learning_starts=100)
+def test_the_thesis_settings_are_one_argument_away_and_train_as_0_1_did():
+    model = DBRM("MlpPolicy", "CartPole-v1", seed=0, **{**THESIS_HYPERPARAMS, "learning_starts": 100})
+    assert type(model.policy.q_net) is QNetwork  # SB3's own network: no head
+    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 1.0)
+    assert model.batch_size == 32
     model.learn(300)
     old = DBRM.load(OLD_MODEL, device="cpu")
     # the same 200 updates from the same seed as 0.1.0's defaults: float32 arithmetic of the same kernels
     for name, tensor in old.policy.state_dict().items():
         th.testing.assert_close(model.policy.state_dict()[name], tensor, rtol=0, atol=1e-5, msg=name)
+
+
+def test_given_policy_kwargs_replace_the_default_network():
+    model = DBRM("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[32]))
+    assert type(model.policy.q_net) is QNetwork and model.policy.net_arch == [32]
+    dueling = DBRM("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[32], dueling=True)).policy.q_net
+    assert isinstance(dueling, QHeadNetwork) and dueling.dueling and dueling.head_init == "torch"
 
 
 def test_a_model_saved_by_0_1_loads_with_its_network_and_keeps_training():
@@ -81,8 +118,8 @@ def test_a_model_saved_by_0_1_loads_with_its_network_and_keeps_training():
     assert 1e-6 < moved < 1.0, moved  # 100 more updates at lr 5e-4 move the weights, and not wildly
 
 
-def test_a_saved_dueling_model_rebuilds_its_network(tmp_path):
-    model = DBRM("MlpPolicy", "CartPole-v1", seed=1, **{**DUELING_EXPLORE_HYPERPARAMS, "learning_starts": 50}).learn(100)
+def test_a_saved_default_model_rebuilds_its_dueling_network(tmp_path):
+    model = DBRM("MlpPolicy", "CartPole-v1", seed=1, learning_starts=50).learn(100)
     model.save(tmp_path / "model.zip")
     loaded = DBRM.load(tmp_path / "model.zip", device="cpu")
     assert isinstance(loaded.policy.q_net, QHeadNetwork) and loaded.policy.q_net.dueling
@@ -164,7 +201,7 @@ def test_the_readme_table_is_the_committed_confirmation():
     readme = (ROOT / "README.md").read_text()
     start, end = "<!-- defaults-table:start -->\n", "<!-- defaults-table:end -->"
     table = readme[readme.index(start) + len(start) : readme.index(end)].strip().splitlines()
-    assert table == rule.confirm_lines(pd.read_csv(ROOT / "results" / "defaults" / "confirm.csv"))
+    assert table == rule.confirm_lines(pd.read_csv(ROOT / "results" / "defaults2" / "confirm.csv"))
 
 
 # ---- stage 2's rule (docs/defaults.md, stage 2) -----------------------------------------------------------------
@@ -214,3 +251,35 @@ def test_stage2_candidates_are_dueling_explore_with_one_change_each():
         for run in load_spec(str(SPECS / f"{sweep}.yml")).runs:
             name = defaults_stage2.candidate_of(run.hyperparams["batch_size"], run.hyperparams["loss"])
             assert name in rule.STAGE2_CANDIDATES and run.hyperparams["loss"] == loss
+
+
+@pytest.mark.parametrize("algo", ["dbrm", "pnorm_dbrm", "dsbrm"])
+def test_the_zoo_default_file_trains_the_class_defaults(algo, tmp_path):
+    import argparse
+
+    from sb3_dbrm.zoo import ZooExperimentManager, hyperparams_path
+
+    manager = ZooExperimentManager(
+        argparse.Namespace(),
+        algo,
+        "Acrobot-v1",
+        str(tmp_path / "logs"),
+        eval_freq=-1,
+        seed=0,
+        verbose=0,
+        config=str(hyperparams_path(algo)),
+    )
+    model, _ = manager.setup_experiment()
+    try:
+        reference = {"dbrm": DBRM, "pnorm_dbrm": PNormDBRM, "dsbrm": DSBRM}[algo]("MlpPolicy", "Acrobot-v1", seed=0)
+        assert manager.n_timesteps == 100_000
+        for key in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma", "exploration_fraction"):
+            assert getattr(model, key) == getattr(reference, key), key
+        assert (model.exploration_initial_eps, model.exploration_final_eps) == (
+            reference.exploration_initial_eps,
+            reference.exploration_final_eps,
+        )
+        assert type(model.policy.q_net) is type(reference.policy.q_net)
+        assert model.policy_kwargs == reference.policy_kwargs
+    finally:
+        model.get_env().close()

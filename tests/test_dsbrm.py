@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_dbrm import DBRM, DSBRM
 from sb3_dbrm.common.buffers import DoubleSampleReplayBuffer, DoubleSampleReplayBufferSamples
+from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 from sb3_dbrm.wrappers import DoubleSampleWrapper, RandomActionWrapper
 
 SHORT = dict(learning_starts=50, buffer_size=1_000, batch_size=16)
@@ -183,7 +184,10 @@ def test_with_deterministic_dynamics_dsbrm_is_dbrm():
     # rounding (DSBRM's forward pass has 3B rows where DBRM's has 2B, and the gradient reaches s' by two paths).
     # Each model is built and trained in turn: the seed at construction also seeds NumPy's global generator.
     dsbrm, dbrm = (
-        model_class("MlpPolicy", "CartPole-v1", learning_starts=100, seed=0).learn(1_000) for model_class in (DSBRM, DBRM)
+        # the thesis's settings: at the defaults' dueling head the float rounding apart (see above) changes a greedy
+        # action within 1 000 steps, and the two trajectories part
+        model_class("MlpPolicy", "CartPole-v1", seed=0, **{**THESIS_HYPERPARAMS, "learning_starts": 100}).learn(1_000)
+        for model_class in (DSBRM, DBRM)
     )
     buffer = dsbrm.replay_buffer
     assert np.array_equal(buffer.second_next_observations[:1_000], buffer.next_observations[:1_000])

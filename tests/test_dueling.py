@@ -54,7 +54,8 @@ def test_without_head_options_it_is_sb3_qnetwork():
     assert type(with_head.q_net) is QNetwork and type(with_head.q_net_target) is QNetwork
     assert dqn.policy.state_dict().keys() == with_head.policy.state_dict().keys()
     assert all(th.equal(a, b) for a, b in zip(dqn.policy.parameters(), with_head.policy.parameters(), strict=True))
-    assert type(DBRM("MlpPolicy", "CartPole-v1", device="cpu").q_net) is QNetwork
+    thesis_network = dict(net_arch=[64, 64], activation_fn=nn.Tanh)
+    assert type(DBRM("MlpPolicy", "CartPole-v1", device="cpu", policy_kwargs=thesis_network).q_net) is QNetwork
 
 
 BASE = dict(dueling=False, head_net_arch=[256], head_activation_fn=nn.ReLU, head_init="glorot")

@@ -14,7 +14,11 @@ from sb3_dbrm import DBRM, PNormDBRM
 from sb3_dbrm.zoo import HYPERPARAMS_DIR, ZooConfigError, ZooExperimentManager, hyperparams_path
 from sb3_dbrm.zoo.validation import check_entry
 
-ALGO_NAMES = ("dbrm", "pnorm_dbrm", "dsbrm", "dqn")
+# the thesis's files: file name -> the algorithm it trains
+THESIS_FILES = {"dbrm_thesis": "dbrm", "pnorm_dbrm_thesis": "pnorm_dbrm", "dsbrm_thesis": "dsbrm", "dqn": "dqn"}
+# the class defaults' files (the zoo's default for the algorithm of the same name)
+DEFAULT_FILES = ("dbrm", "pnorm_dbrm", "dsbrm")
+DEFAULT_BUDGETS = {"CartPole-v1": 50_000, "Acrobot-v1": 100_000, "MountainCar-v0": 120_000}
 CLASSIC_IDS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
 NOISY_IDS = ("sb3_dbrm/NoisyCartPole-v1", "sb3_dbrm/NoisyAcrobot-v1", "sb3_dbrm/NoisyMountainCar-v0")
 
@@ -35,9 +39,9 @@ THESIS_SETTINGS = {
     "max_grad_norm": 10,
 }
 ALGO_SETTINGS = {
-    "dbrm": {"loss": "squared"},
-    "pnorm_dbrm": {"p": 10.0},
-    "dsbrm": {},
+    "dbrm_thesis": {"loss": "squared"},
+    "pnorm_dbrm_thesis": {"p": 10.0},
+    "dsbrm_thesis": {},
     "dqn": {"target_update_interval": 500, "tau": 1.0},
 }
 
@@ -57,16 +61,18 @@ def env_params(env_ids: tuple[str, ...]) -> list:
 
 def test_files_ship_inside_the_package():
     assert Path(__import__("sb3_dbrm").__file__).resolve().parent / "hyperparams" == HYPERPARAMS_DIR
-    assert sorted(path.stem for path in HYPERPARAMS_DIR.glob("*.yml")) == sorted([*ALGO_NAMES, "dbrm_tuned"])
+    assert sorted(path.stem for path in HYPERPARAMS_DIR.glob("*.yml")) == sorted([*THESIS_FILES, *DEFAULT_FILES, "dbrm_tuned"])
     # In a clone of the repository, the top-level hyperparams/ is the same folder
     top_level = Path(__file__).resolve().parent.parent / "hyperparams"
     if top_level.exists():
         assert top_level.resolve() == HYPERPARAMS_DIR
-    with pytest.raises(ValueError, match="there are: dbrm, dbrm_tuned, dqn, dsbrm, pnorm_dbrm"):
+    with pytest.raises(
+        ValueError, match="there are: dbrm, dbrm_thesis, dbrm_tuned, dqn, dsbrm, dsbrm_thesis, pnorm_dbrm, pnorm_dbrm_thesis"
+    ):
         hyperparams_path("ppo")
 
 
-@pytest.mark.parametrize("algo", ALGO_NAMES)
+@pytest.mark.parametrize("algo", THESIS_FILES)
 def test_file_covers_the_thesis_envs_and_says_where_numbers_come_from(algo):
     assert set(load(algo)) == {*CLASSIC_IDS, *NOISY_IDS}
     header = hyperparams_path(algo).read_text().split("\n\n")[0]
@@ -75,7 +81,7 @@ def test_file_covers_the_thesis_envs_and_says_where_numbers_come_from(algo):
         assert reference in header
 
 
-@pytest.mark.parametrize("algo", ALGO_NAMES)
+@pytest.mark.parametrize("algo", THESIS_FILES)
 @pytest.mark.parametrize("env_id", CLASSIC_IDS + NOISY_IDS)
 def test_entries_hold_the_thesis_settings(algo, env_id):
     entry = load(algo)[env_id]
@@ -88,10 +94,20 @@ def test_entries_hold_the_thesis_settings(algo, env_id):
         assert "tau" not in entry and "target_update_interval" not in entry
 
 
-@pytest.mark.parametrize("algo", ALGO_NAMES)
-def test_entries_pass_the_zoo_checks(algo):
-    for env_id, entry in load(algo).items():
-        check_entry(algo, ALGOS[algo], entry, f"{algo} on {env_id}")
+@pytest.mark.parametrize("name", [*THESIS_FILES, *DEFAULT_FILES])
+def test_entries_pass_the_zoo_checks(name):
+    algo = THESIS_FILES.get(name, name)
+    for env_id, entry in load(name).items():
+        check_entry(algo, ALGOS[algo], entry, f"{name} on {env_id}")
+
+
+@pytest.mark.parametrize("algo", DEFAULT_FILES)
+def test_default_files_take_the_class_defaults_at_the_users_budgets(algo):
+    entries = load(algo)
+    assert set(entries) == {*CLASSIC_IDS, *NOISY_IDS}
+    for env_id, entry in entries.items():
+        # nothing but the policy and the budget: every hyperparameter is the class default
+        assert entry == {"policy": "MlpPolicy", "n_timesteps": DEFAULT_BUDGETS[env_id.split("/Noisy")[-1]]}, env_id
 
 
 def test_checks_accept_rl_zoo3s_own_files():
@@ -112,9 +128,10 @@ def test_checks_accept_rl_zoo3s_own_files():
     assert checked > 200
 
 
-@pytest.mark.parametrize("algo", ALGO_NAMES)
+@pytest.mark.parametrize("name", THESIS_FILES)
 @pytest.mark.parametrize("env_id", env_params(CLASSIC_IDS + NOISY_IDS))
-def test_every_entry_builds_a_model(algo, env_id, tmp_path):
+def test_every_entry_builds_a_model(name, env_id, tmp_path):
+    algo = THESIS_FILES[name]
     manager = ZooExperimentManager(
         argparse.Namespace(),
         algo,
@@ -123,7 +140,7 @@ def test_every_entry_builds_a_model(algo, env_id, tmp_path):
         eval_freq=-1,
         seed=0,
         verbose=0,
-        config=str(hyperparams_path(algo)),
+        config=str(hyperparams_path(name)),
     )
     model, _ = manager.setup_experiment()
     try:
@@ -157,7 +174,7 @@ def test_tuned_profile_is_the_thesis_entry_with_the_searched_parameters_over_it(
     header = text.split("\n\n")[0]
     assert all(line.startswith("#") for line in header.splitlines())
     assert "-optimize" in header and "export_tuned.py" in header and "benchmarks/tuned.py" in header
-    tuned, thesis = yaml.safe_load(text), load("dbrm")
+    tuned, thesis = yaml.safe_load(text), load("dbrm_thesis")
     assert set(tuned) == set(TUNED_BUDGETS)
     for env_id, entry in tuned.items():
         check_entry("dbrm", ALGOS["dbrm"], dict(entry), f"dbrm_tuned on {env_id}")

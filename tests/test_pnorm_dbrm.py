@@ -3,11 +3,14 @@ import pytest
 import torch as th
 
 from sb3_dbrm import DBRM, PNormDBRM
+from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 
 
 def test_p2_is_exactly_dbrm():
     def params(model_class, **kwargs):
-        model = model_class("MlpPolicy", "CartPole-v1", learning_starts=100, seed=11, device="cpu", **kwargs)
+        # the same settings for both (PNormDBRM's defaults are the thesis's, DBRM's are not)
+        settings = {**THESIS_HYPERPARAMS, "learning_starts": 100}
+        model = model_class("MlpPolicy", "CartPole-v1", seed=11, device="cpu", **settings, **kwargs)
         model.learn(400)
         return th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
 

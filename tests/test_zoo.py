@@ -69,9 +69,10 @@ def test_train_dbrm_uses_the_project_yaml(trained):
     assert (folder / "CartPole-v1.zip").is_file()
     assert (folder / "evaluations.npz").is_file()
     config = saved(folder / "CartPole-v1" / "config.yml")
-    # The thesis's settings from sb3_dbrm/hyperparams/dbrm.yml, and -params on top
-    assert config["loss"] == "squared" and config["batch_size"] == 32 and config["exploration_initial_eps"] == 0.1
-    assert config["learning_starts"] == 100
+    # sb3_dbrm/hyperparams/dbrm.yml (the policy and the budget: every other setting the class default), and -params
+    assert config == {"policy": "MlpPolicy", "n_timesteps": 50_000.0, "learning_starts": 100}, config  # -n: not saved
+    model = DBRM.load(folder / "CartPole-v1.zip", device="cpu")
+    assert model.batch_size == 128 and model.exploration_initial_eps == 1.0 and model.learning_starts == 100
     assert "sb3_dbrm.zoo train" in (folder / "CartPole-v1" / "command.txt").read_text()
 
 

@@ -141,7 +141,8 @@ def test_the_report_holds_every_trial_the_plots_and_the_export(study_dir):
     entry = yaml.safe_load(text)["CartPole-v1"]
     assert entry["n_timesteps"] == STEPS and entry["residual_weight"] == best.params["residual_weight"]
     assert entry["batch_size"] == 2 ** best.params["batch_size_pow"] and entry["learning_starts"] == 100
-    assert entry["loss"] == "squared" and entry["policy_kwargs"].startswith("dict(net_arch=")
+    # dbrm.yml's entry (the policy and the budget) under the trial's parameters; the rest stays the class default's
+    assert "loss" not in entry and entry["policy_kwargs"].startswith("dict(net_arch=")
 
 
 def test_the_export_trains_with_the_sb3_engine_and_on_the_held_out_seeds(study_dir, tmp_path):

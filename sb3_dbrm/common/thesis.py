@@ -22,12 +22,11 @@ THESIS_HYPERPARAMS: dict[str, Any] = dict(
 # Q-learning's target network is updated every 500 training steps (4.1.4); SB3's DQN keeps its Huber loss.
 THESIS_DQN_HYPERPARAMS: dict[str, Any] = dict(THESIS_HYPERPARAMS, target_update_interval=500)
 
-# The defaults study's winner (docs/defaults.md, results/defaults/REPORT.md), candidate `dueling_explore`: the
+# The defaults study's stage-1 winner (docs/defaults.md, results/defaults/REPORT.md), candidate `dueling_explore`: the
 # thesis's settings with a dueling Q-head (V and A one linear layer each on the 64-64 tanh trunk, glorot-initialized)
 # and deepq's ε schedule (1.0 -> 0.02 over the first 10% of the run). It learned Acrobot-v1 on 9 of the study's 10
-# seeds at 100k steps, against 2 of 10 for the thesis's settings, but failed the study's pre-registered confirmation
-# on held-out seeds, so it is not the default: DBRM("MlpPolicy", env, **DUELING_EXPLORE_HYPERPARAMS) for DBRM and
-# DSBRM (residual_weight stays 1: this is DBRM). Not for SB3's DQN policy, which has no Q-head options.
+# seeds at 100k steps, against 2 of 10 for the thesis's settings, but only 7 of 10 held-out seeds; stage 2 started
+# from it. Not for SB3's DQN policy, which has no Q-head options.
 DUELING_EXPLORE_HYPERPARAMS: dict[str, Any] = dict(
     THESIS_HYPERPARAMS,
     exploration_fraction=0.1,
@@ -35,6 +34,10 @@ DUELING_EXPLORE_HYPERPARAMS: dict[str, Any] = dict(
     exploration_final_eps=0.02,
     policy_kwargs=dict(net_arch=[64, 64], activation_fn=nn.Tanh, dueling=True, head_net_arch=[], head_init="glorot"),
 )
+# The defaults study's stage-2 winner, `de_batch128` (results/defaults2/REPORT.md): `dueling_explore` with minibatches of
+# 128. DBRM's and DSBRM's class defaults, written out: DBRM("MlpPolicy", env) trains as DBRM("MlpPolicy", env,
+# **DEFAULTS_STUDY_HYPERPARAMS) does. residual_weight stays 1: this is DBRM.
+DEFAULTS_STUDY_HYPERPARAMS: dict[str, Any] = dict(DUELING_EXPLORE_HYPERPARAMS, batch_size=128)
 
 
 def thesis_settings(algo_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:

@@ -1,3 +1,4 @@
+import copy
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -13,13 +14,21 @@ from stable_baselines3.common.type_aliases import (
     Schedule,
 )
 from stable_baselines3.common.utils import LinearSchedule
+from torch import nn
 
 from sb3_dbrm.common import checks
+from sb3_dbrm.common.heads import QHeadPolicy
 from sb3_dbrm.common.losses import huber_loss, squared_loss
 from sb3_dbrm.common.residuals import bellman_residuals, joint_q_values
 from sb3_dbrm.dbrm.policies import CnnPolicy, DBRMPolicy, MlpPolicy, MultiInputPolicy
 
 SelfDBRM = TypeVar("SelfDBRM", bound="DBRM")
+
+# DBRM's default network, chosen by the defaults study (docs/defaults.md, results/defaults/REPORT.md): the thesis's
+# 64-64 tanh trunk with a dueling split, V and A one linear layer each, initialized as Baselines' deepq initializes
+# its streams (glorot-uniform weights, zero biases). Used when ``policy_kwargs`` is None; the thesis's network is
+# THESIS_HYPERPARAMS["policy_kwargs"] (sb3_dbrm.common.thesis).
+DEFAULT_POLICY_KWARGS: dict[str, Any] = dict(net_arch=[64, 64], activation_fn=nn.Tanh, dueling=True, head_init="glorot")
 
 LOSSES = ("squared", "huber")
 
@@ -34,10 +43,13 @@ class DBRM(DQN):
     deterministic (thesis Proposition 3.1).
 
     Everything DQN supports works the same (replay buffers, n-step returns, VecNormalize, HER,
-    schedules, callbacks). Default hyperparameters follow the thesis (Section 4.1), not DQN's. At them DBRM
-    seldom learns Acrobot-v1; the defaults study's winner (``docs/defaults.md``: a dueling head and deepq's ε
-    schedule, still DBRM) is one argument away, ``**sb3_dbrm.common.thesis.DUELING_EXPLORE_HYPERPARAMS``, and is
-    not the default because it failed the study's confirmation on held-out seeds.
+    schedules, callbacks). The defaults are the thesis's training settings (Section 4.1: Adam 5e-4, buffer 50 000,
+    γ 0.99, learning after 1 000 steps, one update per step, squared loss) with three changes chosen by the
+    pre-registered defaults study (``docs/defaults.md``, stages 1 and 2): a dueling Q-head on the thesis's 64-64 tanh
+    trunk, ε-greedy from 1.0 to 0.02 over the first 10% of the run (Baselines deepq's schedule) instead of 0.1 to 0.02
+    over all of it, and minibatches of 128 instead of 32. At the thesis's own settings DBRM seldom learns Acrobot-v1;
+    they are one argument away: ``DBRM("MlpPolicy", env, **sb3_dbrm.common.thesis.THESIS_HYPERPARAMS)``.
+    ``residual_weight`` stays 1: this is DBRM, not a residual algorithm.
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -68,7 +80,10 @@ class DBRM(DQN):
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
-    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param policy_kwargs: additional arguments to be passed to the policy on creation. ``None`` (the default) builds
+        :data:`DEFAULT_POLICY_KWARGS`, the defaults study's network: a 64-64 tanh trunk with a dueling head. A dict
+        replaces it as a whole, the policy's own defaults filling what it leaves out (64-64 tanh, no head): the
+        thesis's network is ``dict(net_arch=[64, 64], activation_fn=nn.Tanh)``
     :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
         debug messages
     :param seed: Seed for the pseudo random generators
@@ -86,6 +101,8 @@ class DBRM(DQN):
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: DBRMPolicy
+    # the network DBRM builds when ``policy_kwargs`` is None (docs/defaults.md)
+    default_policy_kwargs: ClassVar[dict[str, Any]] = DEFAULT_POLICY_KWARGS
     # the training statistics accumulated on the device between log dumps (_reset_train_stats)
     _train_stats: th.Tensor
     _train_stats_count: int
@@ -98,7 +115,7 @@ class DBRM(DQN):
         learning_rate: float | Schedule = 5e-4,
         buffer_size: int = 50_000,
         learning_starts: int = 1_000,
-        batch_size: int = 32,
+        batch_size: int = 128,
         tau: float | None = None,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
@@ -108,8 +125,8 @@ class DBRM(DQN):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         target_update_interval: int | None = None,
-        exploration_fraction: float = 1.0,
-        exploration_initial_eps: float = 0.1,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.02,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,
@@ -128,6 +145,8 @@ class DBRM(DQN):
                     f"{type(self).__name__} has no target network: `{name}` must be None (got {value!r}). "
                     "Use DQN for a target network, or residual_weight=0 for the semi-gradient update."
                 )
+        if policy_kwargs is None and self._takes_default_network(policy):
+            policy_kwargs = copy.deepcopy(self.default_policy_kwargs)
         self.loss = checks.choice("loss", loss, LOSSES)
         self.residual_weight = checks.probability("residual_weight", residual_weight)
         # Every value is checked (and NumPy numbers made Python's) before SB3 sees it
@@ -166,6 +185,12 @@ class DBRM(DQN):
         self.target_update_interval = None  # type: ignore[assignment]
         if _init_setup_model:
             self._setup_model()
+
+    @classmethod
+    def _takes_default_network(cls, policy: str | type[BasePolicy]) -> bool:
+        # the default network is a Q-head option set: only for the policies that take Q-head options
+        policy_class = cls.policy_aliases.get(policy) if isinstance(policy, str) else policy
+        return isinstance(policy_class, type) and issubclass(policy_class, QHeadPolicy)
 
     def _setup_model(self) -> None:
         OffPolicyAlgorithm._setup_model(self)

@@ -16,7 +16,9 @@ class DBRMPolicy(QHeadPolicy):
 
     DBRM minimizes L_D(f; f) with the gradient flowing through both sides of the residual, so the
     frozen copy f⁻ that DQN keeps has no role; not building it saves its memory and its updates.
-    Defaults follow the thesis (Section 4.1.2): two hidden layers of 64 units with tanh, Adam.
+    The policy's own defaults are the thesis's network (Section 4.1.2): two hidden layers of 64 units with tanh,
+    Adam, no Q-head; :class:`~sb3_dbrm.DBRM` asks for a dueling head on it when given no ``policy_kwargs``
+    (:data:`~sb3_dbrm.dbrm.dbrm.DEFAULT_POLICY_KWARGS`).
     Adam runs its fused implementation unless ``optimizer_kwargs`` are given: the same update rule,
     computed in one kernel instead of several per parameter, which matters for networks this small.
     The Q-head options of :class:`~sb3_dbrm.common.heads.QHeadPolicy` apply (``dueling``, ``head_net_arch``,

@@ -33,7 +33,8 @@ class DSBRM(DBRM):
     subclass). Not supported, each a ``ValueError``: ``n_steps > 1``, other replay buffers (``HerReplayBuffer``)
     and dict observation spaces.
 
-    Takes DBRM's parameters (see :class:`sb3_dbrm.DBRM`, the thesis's settings as defaults) except ``loss``:
+    Takes DBRM's parameters and defaults (see :class:`sb3_dbrm.DBRM`; the thesis's settings are
+    ``**sb3_dbrm.common.thesis.THESIS_HYPERPARAMS``) except ``loss``:
     the objective is the product of two residuals, which has no Huber version that stays unbiased.
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy)
@@ -82,7 +83,7 @@ class DSBRM(DBRM):
         learning_rate: float | Schedule = 5e-4,
         buffer_size: int = 50_000,
         learning_starts: int = 1_000,
-        batch_size: int = 32,
+        batch_size: int = 128,
         tau: float | None = None,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
@@ -92,8 +93,8 @@ class DSBRM(DBRM):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         target_update_interval: int | None = None,
-        exploration_fraction: float = 1.0,
-        exploration_initial_eps: float = 0.1,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.02,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,

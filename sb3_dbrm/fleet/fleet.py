@@ -57,7 +57,9 @@ class Fleet(FleetExport):
     :param best_checkpoint_freq: each member restores its best checkpoint at the end of an online run, checked every
         this many steps (Baselines deepq's ``checkpoint_freq``, as :class:`~sb3_dbrm.callbacks.RestoreBestCheckpoint`);
         ``None``: no restore
-    :param hyperparams: the SB3 class's keyword arguments
+    :param hyperparams: the SB3 class's keyword arguments, on top of the thesis's settings
+        (:data:`~sb3_dbrm.common.thesis.THESIS_HYPERPARAMS`, Q-learning's ``THESIS_DQN_HYPERPARAMS``), not of the
+        class defaults: a key left out is the thesis's, as in the reproduction's specs
     """
 
 

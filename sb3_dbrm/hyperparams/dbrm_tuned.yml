@@ -1,5 +1,5 @@
-# DBRM tuned per env with this project's Optuna search (beyond the thesis; the thesis profile is dbrm.yml).
-# Each entry: dbrm.yml's entry with the best complete trial of the env's study over it, n_timesteps = rl-zoo3's
+# DBRM tuned per env with this project's Optuna search (beyond the thesis; the thesis profile is dbrm_thesis.yml).
+# Each entry: dbrm_thesis.yml's entry with the best complete trial of the env's study over it, n_timesteps = rl-zoo3's
 # tuned-DQN budget (the bar: CartPole-v1 500 at 50k, Acrobot-v1 -76.6 at 100k, MountainCar-v0 -100.8 at 120k).
 # Made by, per env (two workers sharing one SQLite study; CartPole 4 trials each, Acrobot and MountainCar 3):
 #   python -m sb3_dbrm.zoo train --algo dbrm --env ENV -n BUDGET -optimize --n-trials N --n-startup-trials 4 \

@@ -1,5 +1,5 @@
 import math
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -7,6 +7,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_dbrm.common import checks
 from sb3_dbrm.common.losses import power_mean_loss
+from sb3_dbrm.common.thesis import THESIS_HYPERPARAMS
 from sb3_dbrm.dbrm.dbrm import DBRM
 from sb3_dbrm.dbrm.policies import DBRMPolicy
 
@@ -26,10 +27,15 @@ class PNormDBRM(DBRM):
     Because the transform is homogeneous of degree 2 in δ, the gradient scale matches DBRM's, and
     ``max_grad_norm`` and the learning rate keep their meaning across p.
 
-    Takes DBRM's parameters (see :class:`sb3_dbrm.DBRM`) except ``loss``, plus:
+    Takes DBRM's parameters (see :class:`sb3_dbrm.DBRM`) except ``loss``, plus ``p``. Its defaults stay the thesis's
+    settings (64-64 tanh, no Q-head, ε 0.1 → 0.02 over the whole run): the defaults study (``docs/defaults.md``, rule
+    5) did not run PNormDBRM's rows at DBRM's new defaults, so nothing decided a change for it.
 
     :param p: the norm's exponent, a finite float ``>= 1`` (the thesis tried 6 and 10)
     """
+
+    # the thesis's network when ``policy_kwargs`` is None (DBRM's default network is not PNormDBRM's: see above)
+    default_policy_kwargs: ClassVar[dict[str, Any]] = THESIS_HYPERPARAMS["policy_kwargs"]
 
     def __init__(
         self,

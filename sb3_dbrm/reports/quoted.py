@@ -19,12 +19,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from sb3_dbrm.reports import defaults as rule
 from sb3_dbrm.reports import margins
 from sb3_dbrm.reports.sections import BREAKDOWN, TITLES, final_rows
 from sb3_dbrm.reports.stats import mean_ci
 
 THESIS = Path("results/thesis")
 DEFAULTS = Path("results/defaults")
+DEFAULTS2 = Path("results/defaults2")
 FILES = (
     Path("README.md"),
     Path("docs/results/thesis.md"),
@@ -255,26 +257,39 @@ def drift_line() -> str:
 
 
 def defaults_summary() -> str:
-    """The README's paragraph on the headline example, from the defaults study's summary and the spans."""
-    summary = pd.read_csv(DEFAULTS / "summary.csv")
+    """The README's paragraph on the headline example, from the defaults study's two stages and the spans."""
+    stage1 = pd.read_csv(DEFAULTS / "summary.csv")
+    stage2 = pd.read_csv(DEFAULTS2 / "summary.csv")
+    confirm = pd.read_csv(DEFAULTS2 / "confirm.csv")
 
-    def cell(candidate: str, env: str) -> pd.Series:
+    def cell(summary: pd.DataFrame, candidate: str, env: str) -> pd.Series:
         return summary[(summary["candidate"] == candidate) & (summary["algo"] == "dbrm") & (summary["env"] == env)].iloc[0]
 
-    thesis, winner = cell("thesis", "Acrobot-v1"), cell("dueling_explore", "Acrobot-v1")
-    cart_thesis, cart_winner = cell("thesis", "CartPole-v1"), cell("dueling_explore", "CartPole-v1")
+    thesis, control = cell(stage1, "thesis", "Acrobot-v1"), cell(stage2, "dueling_explore", "Acrobot-v1")
+    winner = cell(stage2, "de_batch128", "Acrobot-v1")
+    held_out = confirm[(confirm["settings"] == "de_batch128") & (confirm["env"] == "Acrobot-v1")]
+    learned = int((held_out["score"] >= rule.LEARNED["Acrobot-v1"]).sum())
+    met = learned >= rule.MIN_ACROBOT_LEARNED * len(held_out) and len(held_out) == 10  # docs/defaults.md, stage 2
     lines = [
-        "**The headline example does not learn reliably yet.** At the defaults (the thesis's settings)",
-        '`DBRM("MlpPolicy", "Acrobot-v1").learn(100_000)` learns Acrobot on '
-        f"{thesis.learned} of the study's {thesis.n} seeds.",
-        "A pre-registered [defaults study](docs/defaults.md) ([report](results/defaults/REPORT.md)) found settings that",
-        f"learn it on {winner.learned} of its {winner.n} seeds (CartPole-v1 IQM {cart_winner.iqm:.1f} against "
-        f"{cart_thesis.iqm:.1f}), still DBRM (`residual_weight` 1):",
-        "a dueling Q-head and deepq's ε schedule, `**DUELING_EXPLORE_HYPERPARAMS`. On held-out seeds, with this class,",
-        "they did not hold up (the table: 20 greedy episodes, seeds the study never used; random play scores "
-        f"{margins.RANDOM_PLAY['Acrobot-v1']:.1f},",
-        f"the best rl-zoo3 agent {margins.BEST_KNOWN['Acrobot-v1'].value:.1f}: [Statistics](docs/statistics.md)), so by "
-        "the study's rule 4 they are not the defaults.",
+        f"**The headline example {'learns' if met else 'does not learn reliably yet'}.** "
+        '`DBRM("MlpPolicy", "Acrobot-v1").learn(100_000)` at the thesis\'s',
+        f"settings (`**THESIS_HYPERPARAMS`, the earlier defaults) learns Acrobot on {thesis.learned} of {thesis.n} seeds. "
+        "A pre-registered",
+        "[defaults study](docs/defaults.md) in two stages ([stage 1](results/defaults/REPORT.md), "
+        "[stage 2](results/defaults2/REPORT.md)) chose,",
+        "still DBRM (`residual_weight` 1), a dueling Q-head, deepq's ε schedule and minibatches of 128: "
+        f"{winner.learned} of {winner.n} seeds",
+        f"learn (without the larger batch {control.learned} of {control.n}). On the {len(held_out)} held-out seeds of "
+        f"the table, with this class, {learned} learned",
+        f"({'the bar is 9 of 10' if met else 'below the bar of 9 of 10'}; random play scores "
+        f"{margins.RANDOM_PLAY['Acrobot-v1']:.1f}, the best rl-zoo3 agent "
+        f"{margins.BEST_KNOWN['Acrobot-v1'].value:.1f}:",
+        "[Statistics](docs/statistics.md)), so "
+        + (
+            "these are the class defaults, which `make quickstart` runs."
+            if met
+            else "by the study's rule they are not the defaults."
+        ),
     ]
     return "\n".join(lines) + "\n"
 
