@@ -43,6 +43,8 @@ SWEEPS = {
     "defaults2_cartpole": "squared",
     "defaults2_cartpole_huber": "huber",
 }
+# stage 2b: PNormDBRM's rows, each sweep one setting
+PNORM_SWEEPS = {"defaults2_pnorm_thesis": rule.BASELINE, "defaults2_pnorm_de_batch128": "de_batch128"}
 ENVS = ("CartPole-v1", "Acrobot-v1")
 CONFIRM_SEEDS = tuple(range(200, 210))
 
@@ -72,6 +74,13 @@ def collect(args: argparse.Namespace) -> None:
         rows = rows.assign(candidate=names, score=rows["mc_return"])
         frames.append(rows[["candidate", "algo", "env", "seed", "timestep", "score", "terminations"]])
         print(f"{sweep}: {rows['run_id'].nunique()} runs")
+    for sweep, candidate in PNORM_SWEEPS.items():
+        paths = sorted(path.parent / "results.csv" for path in (RUNS / sweep).glob("*/done.json"))
+        if paths:
+            rows = pd.concat([pd.read_csv(path) for path in paths], ignore_index=True)
+            rows = rows.assign(candidate=candidate, score=rows["mc_return"])
+            frames.append(rows[["candidate", "algo", "env", "seed", "timestep", "score", "terminations"]])
+            print(f"{sweep}: {rows['run_id'].nunique()} runs")
     frame = pd.concat(frames, ignore_index=True).sort_values(["candidate", "algo", "env", "seed", "timestep"])
     write_frame(frame, OUT / "study.csv")
     print(f"wrote {OUT / 'study.csv'} ({len(frame)} rows)")
@@ -112,7 +121,7 @@ def control_lines(study: pd.DataFrame) -> list[str]:
     stage1 = final_scores(pd.read_csv(STAGE1 / "study.csv"))
     stage1 = stage1[(stage1["candidate"] == "dueling_explore") & (stage1["algo"] == "dbrm")]
     ours = final_scores(study)
-    ours = ours[(ours["candidate"] == "dueling_explore") & (ours["seed"] < 10)]
+    ours = ours[(ours["candidate"] == "dueling_explore") & (ours["algo"] == "dbrm") & (ours["seed"] < 10)]
     joined = ours.merge(stage1, on=["env", "seed"], suffixes=("", "_stage1"))
     parts = []
     for env, rows in joined.groupby("env", sort=False):
@@ -128,6 +137,22 @@ def control_lines(study: pd.DataFrame) -> list[str]:
         "which changed its float rounding, so equal runs were not expected: the control is a second sample of the "
         "same settings."
     ]
+
+
+def pnorm_lines(summary: pd.DataFrame) -> list[str]:
+    """Stage 2b: PNormDBRM's rows (p = 10) and rule 5's verdict on them."""
+    pnorm = summary[summary["algo"] == "pnorm_dbrm"]
+    lines = ["## PNormDBRM's rows (stage 2b, rule 5)", ""]
+    settings = list(PNORM_SWEEPS.values())
+    if len(pnorm) < len(settings) * len(ENVS):
+        return [*lines, f"{len(pnorm)} of {len(settings) * len(ENVS)} cells run: no verdict yet.", ""]
+    lines += ["| PNormDBRM (p = 10) at | CartPole-v1 (50k) | Acrobot-v1 (100k) |", "|---|---|---|"]
+    for name in settings:
+        cells = [pnorm[(pnorm["candidate"] == name) & (pnorm["env"] == env)].iloc[0] for env in ENVS]
+        lines.append(f"| `{name}` | " + " | ".join(f"{_interval(c)}, learned {c['learned']}/{c['n']}" for c in cells) + " |")
+    takes, why = rule.takes_winner(summary, "pnorm_dbrm", "de_batch128", ENVS)
+    verdict = "takes `de_batch128` as its defaults" if takes else "keeps the thesis's settings"
+    return [*lines, "", f"PNormDBRM {verdict}: {why}.", ""]
 
 
 def report(args: argparse.Namespace) -> None:
@@ -152,7 +177,7 @@ def report(args: argparse.Namespace) -> None:
     for candidate, change in rule.STAGE2_CANDIDATES.items():
         cells = []
         for env in ENVS:
-            row = summary[(summary["candidate"] == candidate) & (summary["env"] == env)]
+            row = summary[(summary["candidate"] == candidate) & (summary["algo"] == "dbrm") & (summary["env"] == env)]
             if row.empty:
                 cells.append("not run")
                 continue
@@ -168,6 +193,7 @@ def report(args: argparse.Namespace) -> None:
         lines += ["", f"**Winner: `{choice.winner}`** (stage 1's `thesis` CartPole IQM: {thesis_iqm:.1f}).", ""]
     else:
         lines += ["", "**No candidate is admissible**: the defaults stay the thesis's (rule 2).", ""]
+    lines += pnorm_lines(summary)
     confirm_path = OUT / "confirm.csv"
     if confirm_path.exists():
         confirm_frame = pd.read_csv(confirm_path)

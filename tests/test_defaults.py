@@ -283,3 +283,18 @@ def test_the_zoo_default_file_trains_the_class_defaults(algo, tmp_path):
         assert model.policy_kwargs == reference.policy_kwargs
     finally:
         model.get_env().close()
+
+
+def test_stage2b_scores_pnorm_dbrm_on_its_own_two_envs():
+    def rows(cartpole: float, acrobot_learned: int) -> dict[str, list[float]]:
+        return stage2_cells(cartpole, acrobot_learned)
+
+    summary = rule.summarize(scores({"thesis": rows(150.0, 0), "de_batch128": rows(140.0, 10)}, algo="pnorm_dbrm"))
+    takes, why = rule.takes_winner(summary, "pnorm_dbrm", "de_batch128", ("CartPole-v1", "Acrobot-v1"))
+    assert takes and "CartPole IQM 140.0 against 150.0 - 22.7" in why
+    # 30 below the thesis row on CartPole: kept, whatever Acrobot says
+    summary = rule.summarize(scores({"thesis": rows(170.0, 0), "de_batch128": rows(140.0, 20)}, algo="pnorm_dbrm"))
+    assert not rule.takes_winner(summary, "pnorm_dbrm", "de_batch128", ("CartPole-v1", "Acrobot-v1"))[0]
+    # the three envs of stage 1 need MountainCar's rows, which stage 2b does not run
+    with pytest.raises(ValueError, match="MountainCar-v0"):
+        rule.takes_winner(summary, "pnorm_dbrm", "de_batch128")

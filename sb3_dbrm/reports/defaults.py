@@ -179,7 +179,7 @@ def choose_stage2(summary: pd.DataFrame, thesis_cartpole_iqm: float, algo: str =
     return Choice(algo, winner, admissible, mean_normalized, True, reasons)
 
 
-def takes_winner(summary: pd.DataFrame, algo: str, winner: str) -> tuple[bool, str]:
+def takes_winner(summary: pd.DataFrame, algo: str, winner: str, envs: tuple[str, ...] = ENVS) -> tuple[bool, str]:
     """
     Rule 5: PNormDBRM or DSBRM takes the DBRM winner's settings when, on its own rows, their mean normalized score is
     at least the thesis row's and their CartPole IQM passes rule 1's test.
@@ -187,11 +187,12 @@ def takes_winner(summary: pd.DataFrame, algo: str, winner: str) -> tuple[bool, s
     :param summary: :func:`summarize`'s table
     :param algo: ``"pnorm_dbrm"`` or ``"dsbrm"``
     :param winner: the DBRM winner
+    :param envs: the envs of the mean normalized score (stage 2b: CartPole-v1 and Acrobot-v1)
     :return: whether it does, and why
     """
     if winner == BASELINE:
         return False, "the DBRM winner is the thesis settings"
-    score = {c: float(np.mean([_cell(summary, c, algo, env)["normalized"] for env in ENVS])) for c in (BASELINE, winner)}
+    score = {c: float(np.mean([_cell(summary, c, algo, env)["normalized"] for env in envs])) for c in (BASELINE, winner)}
     cartpole = {c: float(_cell(summary, c, algo, "CartPole-v1")["iqm"]) for c in (BASELINE, winner)}
     better = score[winner] >= score[BASELINE]
     cartpole_ok = cartpole[winner] >= cartpole[BASELINE] - cartpole_margin()
