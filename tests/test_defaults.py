@@ -231,6 +231,11 @@ def test_stage2_breaks_a_tie_toward_fewer_changes_and_admits_no_one_below_18_of_
     summary = stage2_summary(de_batch128=(300.0, 17))
     choice = rule.choose_stage2(summary, 179.1)
     assert not choice.met_bar and not any(choice.admissible.values())
+    # a cell short of its planned runs is refused: 17 of 18 would pass a 90% bar, not the rule's 18 of 20
+    short = summary.copy()
+    short.loc[(short["candidate"] == "de_huber") & (short["env"] == "Acrobot-v1"), "n"] = 18
+    with pytest.raises(ValueError, match="de_huber on Acrobot-v1: 18 runs, the rule is for 20"):
+        rule.choose_stage2(short, 179.1)
 
 
 def test_stage2_candidates_are_dueling_explore_with_one_change_each():
@@ -295,6 +300,34 @@ def test_stage2b_scores_pnorm_dbrm_on_its_own_two_envs():
     # 30 below the thesis row on CartPole: kept, whatever Acrobot says
     summary = rule.summarize(scores({"thesis": rows(170.0, 0), "de_batch128": rows(140.0, 20)}, algo="pnorm_dbrm"))
     assert not rule.takes_winner(summary, "pnorm_dbrm", "de_batch128", ("CartPole-v1", "Acrobot-v1"))[0]
+    # CartPole passes, but the mean normalized score is below the thesis row's: kept
+    summary = rule.summarize(scores({"thesis": rows(170.0, 12), "de_batch128": rows(165.0, 4)}, algo="pnorm_dbrm"))
+    assert not rule.takes_winner(summary, "pnorm_dbrm", "de_batch128", ("CartPole-v1", "Acrobot-v1"))[0]
     # the three envs of stage 1 need MountainCar's rows, which stage 2b does not run
     with pytest.raises(ValueError, match="MountainCar-v0"):
         rule.takes_winner(summary, "pnorm_dbrm", "de_batch128")
+
+
+@pytest.mark.parametrize("algo, algo_class", [("dbrm", DBRM), ("dsbrm", DSBRM), ("pnorm_dbrm", PNormDBRM)])
+def test_the_zoos_fleet_engine_trains_the_class_defaults_of_a_default_file(algo, algo_class):
+    # `--engine fleet` (tuning, heldout) builds its fleet from the same YAML entry as `--engine sb3`: the SB3 class's
+    # own defaults for every key the entry leaves out, the default network included (not the bare fleet's thesis's)
+    import yaml
+
+    from sb3_dbrm.fleet import Fleet
+    from sb3_dbrm.fleet.settings import make_member_env
+    from sb3_dbrm.zoo import hyperparams_path
+    from sb3_dbrm.zoo.fleet_trials import fleet_hyperparams
+
+    entry = dict(yaml.safe_load(hyperparams_path(algo).read_text())["Acrobot-v1"])
+    entry.pop("n_timesteps")
+    seeds = [0, 7]
+    fleet = Fleet(algo, "Acrobot-v1", seeds=seeds, device="cpu", **fleet_hyperparams(algo, entry, "test"))
+    for k, seed in enumerate(seeds):
+        member = fleet.member(k)
+        sb3 = algo_class("MlpPolicy", make_member_env("Acrobot-v1"), seed=seed, device="cpu")
+        assert type(member.q_net) is type(sb3.q_net) and member.policy_kwargs == sb3.policy_kwargs
+        for key in ("batch_size", "learning_rate", "exploration_fraction", "exploration_initial_eps", "learning_starts"):
+            assert getattr(member, key) == getattr(sb3, key), key
+        for mine, theirs in zip(member.q_net.parameters(), sb3.q_net.parameters(), strict=True):
+            th.testing.assert_close(mine, theirs, rtol=0, atol=0)

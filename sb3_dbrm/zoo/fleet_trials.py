@@ -12,6 +12,7 @@ share one. :data:`HELD_OUT_SEEDS` are below :data:`TRIAL_SEED_START`: no trial u
 evaluating the winners.
 """
 
+import copy
 import inspect
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -96,7 +97,8 @@ def check_engine_args(algo: str, env_id: str, seeds_per_trial: int) -> None:
 
 def class_defaults(algo: str) -> dict[str, Any]:
     """
-    The SB3 class's defaults of the keys a fleet takes (``policy_kwargs`` as ``{}``: the class's own network).
+    The SB3 class's defaults of the keys a fleet takes (``policy_kwargs``: the network the class builds when given
+    none, its ``default_policy_kwargs``: DBRM's and DSBRM's dueling head, PNormDBRM's thesis network, DQN's ``{}``).
 
     A fleet fills a key it is not given with the thesis's setting; the zoo's entries mean what they mean to the SB3
     class, so a key an entry leaves out is given the class's default.
@@ -109,7 +111,7 @@ def class_defaults(algo: str) -> dict[str, Any]:
         if name not in SUPPORTED_HYPERPARAMS or param.default is inspect.Parameter.empty:
             continue
         if name == "policy_kwargs":
-            defaults[name] = {}
+            defaults[name] = copy.deepcopy(getattr(ALGORITHMS[algo], "default_policy_kwargs", {}))
         elif param.default is not None:
             defaults[name] = param.default
     return defaults
