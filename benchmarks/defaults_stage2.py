@@ -144,8 +144,9 @@ def pnorm_lines(summary: pd.DataFrame) -> list[str]:
     pnorm = summary[summary["algo"] == "pnorm_dbrm"]
     lines = ["## PNormDBRM's rows (stage 2b, rule 5)", ""]
     settings = list(PNORM_SWEEPS.values())
-    if len(pnorm) < len(settings) * len(ENVS):
-        return [*lines, f"{len(pnorm)} of {len(settings) * len(ENVS)} cells run: no verdict yet.", ""]
+    planned = 20 * len(settings) * len(ENVS)  # seeds 0 to 19 on each env (docs/defaults.md, stage 2b)
+    if int(pnorm["n"].sum()) < planned:
+        return [*lines, f"{int(pnorm['n'].sum())} of {planned} runs done: no verdict yet.", ""]
     lines += ["| PNormDBRM (p = 10) at | CartPole-v1 (50k) | Acrobot-v1 (100k) |", "|---|---|---|"]
     for name in settings:
         cells = [pnorm[(pnorm["candidate"] == name) & (pnorm["env"] == env)].iloc[0] for env in ENVS]

@@ -28,8 +28,10 @@ class PNormDBRM(DBRM):
     ``max_grad_norm`` and the learning rate keep their meaning across p.
 
     Takes DBRM's parameters (see :class:`sb3_dbrm.DBRM`) except ``loss``, plus ``p``. Its defaults stay the thesis's
-    settings (64-64 tanh, no Q-head, ε 0.1 → 0.02 over the whole run): the defaults study (``docs/defaults.md``, rule
-    5) did not run PNormDBRM's rows at DBRM's new defaults, so nothing decided a change for it.
+    settings (64-64 tanh, no Q-head, ε 0.1 → 0.02 over the whole run, batch 32): by the defaults study's rule 5
+    (``docs/defaults.md``, stage 2b) it does not take DBRM's: at them it learned Acrobot-v1 on 19 of 20 seeds (0 of 20
+    at its own), but its CartPole-v1 IQM fell by more than the rule's margin (360.8 against 396.8). On Acrobot, pass
+    ``**sb3_dbrm.common.thesis.DEFAULTS_STUDY_HYPERPARAMS``.
 
     :param p: the norm's exponent, a finite float ``>= 1`` (the thesis tried 6 and 10)
     """

@@ -142,6 +142,10 @@ STAGE2_CANDIDATES: dict[str, dict[str, object]] = {
 }
 
 
+# stage 2's runs per candidate and env (docs/defaults.md)
+STAGE2_SEEDS = {"CartPole-v1": 10, "Acrobot-v1": 20}
+
+
 def choose_stage2(summary: pd.DataFrame, thesis_cartpole_iqm: float, algo: str = "dbrm") -> Choice:
     """
     Stage 2's rule (``docs/defaults.md``): admissible when at least 90% of the Acrobot runs learned (18 of 20) and the
@@ -156,7 +160,10 @@ def choose_stage2(summary: pd.DataFrame, thesis_cartpole_iqm: float, algo: str =
     """
     admissible, reasons, mean_normalized, learned_of = {}, {}, {}, {}
     for candidate in STAGE2_CANDIDATES:
-        cells = {env: _cell(summary, candidate, algo, env) for env in ("CartPole-v1", "Acrobot-v1")}
+        cells = {env: _cell(summary, candidate, algo, env) for env in STAGE2_SEEDS}
+        for env, cell in cells.items():  # the rule's "18 of 20" is of the planned runs, every one of them
+            if int(cell["n"]) != STAGE2_SEEDS[env]:
+                raise ValueError(f"{candidate} on {env}: {cell['n']} runs, the rule is for {STAGE2_SEEDS[env]}")
         mean_normalized[candidate] = float(np.mean([cell["normalized"] for cell in cells.values()]))
         learned, n = int(cells["Acrobot-v1"]["learned"]), int(cells["Acrobot-v1"]["n"])
         learned_of[candidate] = learned
