@@ -3,7 +3,8 @@ Benchmark: the thesis's evaluation protocol as one vectorized batch vs SB3's ``e
 
 Both play 100 episodes of the same ε-greedy policy (ε = 0.02) on one torch thread: ``evaluate_policy``
 one episode after another (its own ε-greedy through ``DQN.predict``), the protocol all episodes at once with
-one batched forward pass per step. The policies: an untrained, seeded DBRM network (64-64 tanh) in each
+one batched forward pass per step. The policies: an untrained, seeded DBRM network (the class defaults: 64-64 tanh
+with a dueling head) in each
 classic-control environment, whose CartPole episodes last about 10 steps, and a linear Q-network set to
 balance the pole (Q(s, right) - Q(s, left) = θ + dθ/dt), whose episodes mostly last the full 500 steps,
 as a trained agent's do. Each timing is the best of ``--repeats`` after a warm-up::

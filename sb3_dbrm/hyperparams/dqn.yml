@@ -5,7 +5,7 @@
 # (or `-conf hyperparams/dqn.yml` from a clone of the repository).
 #
 # From the thesis:
-#   policy_kwargs        two hidden layers of 64, tanh, the same network as DBRM's    (4.1.2)
+#   policy_kwargs        two hidden layers of 64, tanh, dbrm_thesis.yml's network    (4.1.2)
 #   exploration_*        epsilon-greedy, 0.1 -> 0.02, "linearly interpolated during training",
 #                        i.e. over the whole run: exploration_fraction 1.0           (4.1.3)
 #   buffer_size          50 000 most recent samples                                  (4.1.4)

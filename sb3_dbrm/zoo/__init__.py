@@ -1,5 +1,6 @@
 """
-The rl-zoo3 bridge: DBRM, PNormDBRM, DSBRM and Double DQN as rl-zoo3 algorithms, with the thesis's hyperparameters.
+The rl-zoo3 bridge: DBRM, PNormDBRM, DSBRM and Double DQN as rl-zoo3 algorithms, with this project's hyperparameter
+files (each class's defaults; the thesis's settings in the ``*_thesis.yml`` files and ``dqn.yml``).
 
 Importing this package registers ``dbrm``, ``pnorm_dbrm``, ``dsbrm`` and ``double_dqn`` in ``rl_zoo3.ALGOS``
 and their search spaces; ``python -m sb3_dbrm.zoo train --algo dbrm --env CartPole-v1`` runs rl-zoo3's ``train`` with them.

@@ -36,5 +36,5 @@ hyperparams:
       head_net_arch: [256]
       head_activation_fn: relu
       head_init: glorot
-  dbrm:   # DBRM's defaults, with the head
+  dbrm:   # the thesis's settings (filled by thesis_settings), with the head
     policy_kwargs: *deepq_head

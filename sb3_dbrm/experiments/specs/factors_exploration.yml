@@ -29,7 +29,7 @@ hyperparams:
     exploration_initial_eps: 1.0
     exploration_final_eps: 0.02
     policy_kwargs: {net_arch: [64, 64], activation_fn: tanh}
-  dbrm:   # DBRM's defaults, but the schedule
+  dbrm:   # the thesis's settings (filled by thesis_settings), but the schedule
     exploration_fraction: 0.1
     exploration_initial_eps: 1.0
     exploration_final_eps: 0.02

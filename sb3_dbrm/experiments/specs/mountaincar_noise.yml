@@ -28,4 +28,4 @@ hyperparams:
     exploration_final_eps: 0.02
     policy_kwargs: {net_arch: [64, 64], activation_fn: tanh}
   dbrm: {}
-  dsbrm: {}  # DBRM's defaults: the thesis's settings
+  dsbrm: {}  # the thesis's settings (thesis_settings fills every key a spec leaves out)
