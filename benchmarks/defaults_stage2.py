@@ -21,10 +21,12 @@ from pathlib import Path
 import pandas as pd
 from defaults_study import (
     CONFIRM_FIELDS,
+    STUDY_COLUMNS,
     _interval,
     confirmation_verdict,
     curves,
     final_scores,
+    sweep_rows,
     train_and_score,
     write_frame,
 )
@@ -65,22 +67,14 @@ def winner_kwargs(candidate: str) -> dict:
 def collect(args: argparse.Namespace) -> None:
     frames = []
     for sweep, loss in SWEEPS.items():
-        paths = sorted(path.parent / "results.csv" for path in (RUNS / sweep).glob("*/done.json"))
-        if not paths:
-            print(f"{sweep}: no finished runs yet", file=sys.stderr)
-            continue
-        rows = pd.concat([pd.read_csv(path) for path in paths], ignore_index=True)
-        names = [candidate_of(int(batch), loss) for batch in rows["batch_size"]]
-        rows = rows.assign(candidate=names, score=rows["mc_return"])
-        frames.append(rows[["candidate", "algo", "env", "seed", "timestep", "score", "terminations"]])
-        print(f"{sweep}: {rows['run_id'].nunique()} runs")
+        rows = sweep_rows(RUNS, sweep)
+        if rows is not None:
+            names = [candidate_of(int(batch), loss) for batch in rows["batch_size"]]
+            frames.append(rows.assign(candidate=names)[STUDY_COLUMNS])
     for sweep, candidate in PNORM_SWEEPS.items():
-        paths = sorted(path.parent / "results.csv" for path in (RUNS / sweep).glob("*/done.json"))
-        if paths:
-            rows = pd.concat([pd.read_csv(path) for path in paths], ignore_index=True)
-            rows = rows.assign(candidate=candidate, score=rows["mc_return"])
-            frames.append(rows[["candidate", "algo", "env", "seed", "timestep", "score", "terminations"]])
-            print(f"{sweep}: {rows['run_id'].nunique()} runs")
+        rows = sweep_rows(RUNS, sweep)
+        if rows is not None:
+            frames.append(rows.assign(candidate=candidate)[STUDY_COLUMNS])
     frame = pd.concat(frames, ignore_index=True).sort_values(["candidate", "algo", "env", "seed", "timestep"])
     write_frame(frame, OUT / "study.csv")
     print(f"wrote {OUT / 'study.csv'} ({len(frame)} rows)")

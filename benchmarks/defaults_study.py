@@ -58,18 +58,29 @@ def write_frame(frame: pd.DataFrame, path: Path) -> None:
 # ---- collect ---------------------------------------------------------------------------------------------------
 
 
+STUDY_COLUMNS = ["candidate", "algo", "env", "seed", "timestep", "score", "terminations"]
+
+
+def sweep_rows(runs: Path, sweep: str) -> pd.DataFrame | None:
+    """
+    The rows of a sweep's finished runs, from each run's own ``results.csv`` (the sweep's is written only when the
+    whole sweep has finished), with ``score`` the evaluation's return; ``None`` (and a line) when none has finished.
+    """
+    paths = sorted(path.parent / "results.csv" for path in (runs / sweep).glob("*/done.json"))
+    if not paths:
+        print(f"{sweep}: no finished runs yet", file=sys.stderr)
+        return None
+    rows = pd.concat([pd.read_csv(path) for path in paths], ignore_index=True)
+    print(f"{sweep}: {rows['run_id'].nunique()} runs")
+    return rows.assign(score=rows["mc_return"])
+
+
 def collect(args: argparse.Namespace) -> None:
     frames = []
     for sweep, candidate in SWEEPS.items():
-        # each finished run's own results.csv (the sweep's is written when the whole sweep has finished)
-        paths = sorted(path.parent / "results.csv" for path in (RUNS / sweep).glob("*/done.json"))
-        if not paths:
-            print(f"{sweep}: no finished runs yet", file=sys.stderr)
-            continue
-        rows = pd.concat([pd.read_csv(path) for path in paths], ignore_index=True)
-        rows = rows.assign(candidate=candidate, score=rows["mc_return"])
-        frames.append(rows[["candidate", "algo", "env", "seed", "timestep", "score", "terminations"]])
-        print(f"{sweep}: {rows['run_id'].nunique()} runs")
+        rows = sweep_rows(RUNS, sweep)
+        if rows is not None:
+            frames.append(rows.assign(candidate=candidate)[STUDY_COLUMNS])
     frame = pd.concat(frames, ignore_index=True).sort_values(["candidate", "algo", "env", "seed", "timestep"])
     write_frame(frame, OUT / "study.csv")
     print(f"wrote {OUT / 'study.csv'} ({len(frame)} rows)")
