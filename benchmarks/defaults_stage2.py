@@ -29,6 +29,7 @@ from defaults_study import (
     sweep_rows,
     train_and_score,
     write_frame,
+    write_study,
 )
 
 from sb3_dbrm.common.thesis import DUELING_EXPLORE_HYPERPARAMS
@@ -53,8 +54,9 @@ CONFIRM_SEEDS = tuple(range(200, 210))
 
 def candidate_of(batch_size: int, loss: str) -> str:
     """The stage-2 candidate whose change from ``dueling_explore`` is this batch size and loss."""
+    base = {"batch_size": DUELING_EXPLORE_HYPERPARAMS["batch_size"], "loss": "squared"}  # the control's
     for name, change in rule.STAGE2_CANDIDATES.items():
-        if change.get("batch_size", 32) == batch_size and change.get("loss", "squared") == loss:
+        if {**base, **change} == {"batch_size": batch_size, "loss": loss}:
             return name
     raise ValueError(f"no stage-2 candidate has batch_size={batch_size}, loss={loss!r}")
 
@@ -75,9 +77,7 @@ def collect(args: argparse.Namespace) -> None:
         rows = sweep_rows(RUNS, sweep)
         if rows is not None:
             frames.append(rows.assign(candidate=candidate)[STUDY_COLUMNS])
-    frame = pd.concat(frames, ignore_index=True).sort_values(["candidate", "algo", "env", "seed", "timestep"])
-    write_frame(frame, OUT / "study.csv")
-    print(f"wrote {OUT / 'study.csv'} ({len(frame)} rows)")
+    write_study(frames, OUT / "study.csv")
 
 
 def decide() -> tuple[pd.DataFrame, rule.Choice, float]:

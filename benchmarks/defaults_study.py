@@ -81,9 +81,14 @@ def collect(args: argparse.Namespace) -> None:
         rows = sweep_rows(RUNS, sweep)
         if rows is not None:
             frames.append(rows.assign(candidate=candidate)[STUDY_COLUMNS])
+    write_study(frames, OUT / "study.csv")
+
+
+def write_study(frames: list[pd.DataFrame], path: Path) -> None:
+    """The collected runs' rows, in one sorted table."""
     frame = pd.concat(frames, ignore_index=True).sort_values(["candidate", "algo", "env", "seed", "timestep"])
-    write_frame(frame, OUT / "study.csv")
-    print(f"wrote {OUT / 'study.csv'} ({len(frame)} rows)")
+    write_frame(frame, path)
+    print(f"wrote {path} ({len(frame)} rows)")
 
 
 # ---- confirm ---------------------------------------------------------------------------------------------------

@@ -14,21 +14,20 @@ from stable_baselines3.common.type_aliases import (
     Schedule,
 )
 from stable_baselines3.common.utils import LinearSchedule
-from torch import nn
 
 from sb3_dbrm.common import checks
 from sb3_dbrm.common.heads import QHeadPolicy
 from sb3_dbrm.common.losses import huber_loss, squared_loss
 from sb3_dbrm.common.residuals import bellman_residuals, joint_q_values
+from sb3_dbrm.common.thesis import DEFAULTS_STUDY_HYPERPARAMS
 from sb3_dbrm.dbrm.policies import CnnPolicy, DBRMPolicy, MlpPolicy, MultiInputPolicy
 
 SelfDBRM = TypeVar("SelfDBRM", bound="DBRM")
 
-# DBRM's default network, chosen by the defaults study (docs/defaults.md, results/defaults/REPORT.md): the thesis's
-# 64-64 tanh trunk with a dueling split, V and A one linear layer each, initialized as Baselines' deepq initializes
-# its streams (glorot-uniform weights, zero biases). Used when ``policy_kwargs`` is None; the thesis's network is
-# THESIS_HYPERPARAMS["policy_kwargs"] (sb3_dbrm.common.thesis).
-DEFAULT_POLICY_KWARGS: dict[str, Any] = dict(net_arch=[64, 64], activation_fn=nn.Tanh, dueling=True, head_init="glorot")
+# DBRM's default network, chosen by the defaults study (docs/defaults.md): the thesis's 64-64 tanh trunk with a
+# dueling split, V and A one linear layer each, initialized as Baselines' deepq initializes its streams (glorot-uniform
+# weights, zero biases). Used when ``policy_kwargs`` is None; the thesis's network is THESIS_HYPERPARAMS["policy_kwargs"].
+DEFAULT_POLICY_KWARGS: dict[str, Any] = DEFAULTS_STUDY_HYPERPARAMS["policy_kwargs"]
 
 LOSSES = ("squared", "huber")
 
