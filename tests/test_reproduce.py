@@ -10,6 +10,7 @@ import pytest
 from sb3_dbrm.experiments.profiles import (
     DEEPQ_PROFILES,
     NEEDS,
+    PLANNED_SEEDS,
     PROFILES,
     SEMIGRADIENT_PROFILES,
     base_profile,
@@ -154,7 +155,7 @@ def test_every_profile_builds_valid_specs(experiment, profile):
     spec = profile_spec(experiment, profile)
     # a deepq or semi-gradient profile has the sizes of the thesis's, quick or smoke
     sizes = DEEPQ_PROFILES.get(base_profile(profile), base_profile(profile))
-    seeds = {"thesis": set(range(10)), "quick": {0, 1, 2}, "smoke": {0, 1}}[sizes]
+    seeds = {"thesis": set(PLANNED_SEEDS.get(experiment, range(10))), "quick": {0, 1, 2}, "smoke": {0, 1}}[sizes]
     if experiment in FACTOR_SWEEPS and sizes == "quick":
         seeds = {0, 1}
     assert {run.seed for run in spec.runs} == seeds

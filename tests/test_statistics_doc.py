@@ -6,8 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from sb3_dbrm.experiments.profiles import PLANNED_SEEDS, planned_text, profile_spec
 from sb3_dbrm.reports import claims, margins, power
-from sb3_dbrm.reports.sections import BREAKDOWN
+from sb3_dbrm.reports.sections import BREAKDOWN, TITLES
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "statistics.md").read_text()
@@ -64,9 +65,10 @@ def test_random_play_is_the_committed_measurement_and_replays():
         assert np.array_equal(margins.random_play_returns(env, episodes=15), first)
 
 
-def test_the_power_table_is_the_committed_one():
-    frame = pd.read_csv(ROOT / "results" / "thesis" / "power.csv")
+def test_the_power_table_is_the_frozen_plan():
+    frame = pd.read_csv(ROOT / power.PLAN_CSV)
     assert _between("power-table") == power.power_markdown(frame)
+    assert (frame["n"] == 10).all()  # the pilot's
     assert set(frame["family"]) == set(claims.FAMILIES) and (frame["n_required"] >= claims.MIN_SEEDS).all()
     caps = set(claims.CAPS.values())
     assert set(frame["cap"]) == caps
@@ -86,3 +88,27 @@ def test_each_claim_has_the_kind_the_doc_gives_it():
             assert ("log10" in test) == ("(log10)" in kind), (start, test)
         matched |= set(rows.index)
     assert matched == set(frame.index)  # every tested hypothesis of the report is in the doc's table
+
+
+def test_the_planned_seeds_are_the_plans_runs():
+    # each experiment run to the plan has, in every thesis-sized profile, seeds 0 to the most runs its rows plan
+    plan = pd.read_csv(ROOT / power.PLAN_CSV)
+    verdicts = pd.read_csv(ROOT / "results" / "thesis" / "claims.csv")
+    names = verdicts["claim"].where(verdicts["part"].isna(), verdicts["claim"] + ": " + verdicts["part"].fillna(""))
+    for experiment, seeds in PLANNED_SEEDS.items():
+        claims_of = set(names[verdicts["section"] == TITLES[experiment]])
+        rows = plan[plan["claim"].isin(claims_of)]
+        assert len(rows), experiment
+        planned = max(power.runs_to_plan(row.n_required, row.cap) for row in rows.itertuples())
+        assert seeds == list(range(planned)), experiment
+        for profile in ("thesis", "semigradient", "deepq", "deepq_semigradient"):
+            assert {run.seed for run in profile_spec(experiment, profile).runs} == set(seeds), profile
+        assert {run.seed for run in profile_spec(experiment, "quick").runs} == {0, 1, 2}
+        assert f"{experiment} ({planned} seeds)" in planned_text("deepq") and not planned_text("quick")
+
+
+@pytest.mark.parametrize(
+    ("n_required", "cap", "expected"), [(12.0, 50, 12), (50.0, 50, 50), (584.0, 50, 50), (np.inf, 20, 20)]
+)
+def test_runs_to_plan(n_required, cap, expected):
+    assert power.runs_to_plan(n_required, cap) == expected

@@ -55,10 +55,13 @@ def experiment_sweeps(experiment: str) -> list[str]:
 
 
 QUICK_SEEDS = [0, 1, 2]
-# Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped: 10 seeds,
-# on-policy 30k (CartPole) / 60k steps, off-policy 1.875M transitions and gradient steps, p-norm 2.5M.
+# The power rule's plan (docs/statistics.md, results/thesis/power_plan.csv), experiment by experiment as each is run
+# to it: the sweeps' seeds in every profile with the thesis's sizes. The pilot's seeds 0-9 stay in.
+PLANNED_SEEDS: dict[str, list[int]] = {"onpolicy": list(range(50))}
+# Overrides of the shipped (thesis) specs, as dotted keys. "thesis" runs them as shipped (10 seeds, on-policy 30k
+# (CartPole) / 60k steps, off-policy 1.875M transitions and gradient steps, p-norm 2.5M) but for the planned seeds.
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
-    "thesis": {},
+    "thesis": {name: {"grid.seed": seeds} for name, seeds in PLANNED_SEEDS.items()},
     # The thesis's run lengths with 3 seeds (about 1.5 hours on 2 cores): on-policy 30k (CartPole) / 60k steps,
     # off-policy on 60k-transition datasets, p-norm 60k gradient steps on a 30k exploration buffer;
     # the factor study on 2 seeds.
@@ -170,6 +173,24 @@ def profile_residual_weight(profile: str) -> float:
     :return: β
     """
     return 0.0 if profile in SEMIGRADIENT_PROFILES else 1.0
+
+
+def planned_text(profile: str) -> str:
+    """
+    Which experiments of a profile run to the power rule's plan (:data:`PLANNED_SEEDS`) and which keep the pilot's
+    seeds, for the report's header; nothing for a profile whose sizes are not the thesis's.
+
+    :param profile: a key of :data:`PROFILES`
+    :return: a sentence, or ``""``
+    """
+    sizes = DEEPQ_PROFILES.get(base_profile(profile), base_profile(profile))
+    if sizes != "thesis":
+        return ""
+    planned = ", ".join(f"{name} ({len(seeds)} seeds)" for name, seeds in PLANNED_SEEDS.items())
+    return (
+        f"Run to the power rule's plan (`docs/statistics.md`, amendment of 2026-12-24): {planned}; the other experiments"
+        " keep the pilot's 10 seeds until their turn, and their verdicts stay a re-analysis."
+    )
 
 
 def profile_experiments(profile: str) -> tuple[str, ...]:

@@ -9,10 +9,11 @@ Bonferroni does). The t-test's power (``statsmodels.stats.power``) stands for th
 equivalence claim (two one-sided tests at the same level) gets its power when each one-sided test has
 ``1 - (1 - POWER) / 2`` (90%) at a true difference of 0 (then both reject together with at least 80%).
 
-``python -m sb3_dbrm.reports.power doc [--csv results/thesis/power.csv] [--write]`` prints the power table of
-``docs/statistics.md`` from the committed table (``--write`` puts it between the doc's markers, where
-``tests/test_statistics_doc.py`` reads it back). The report (``python -m sb3_dbrm reproduce ... --report-only``)
-writes that CSV from the committed results.
+``python -m sb3_dbrm.reports.power doc [--csv results/thesis/power_plan.csv] [--write]`` prints the power table of
+``docs/statistics.md`` from the plan (``--write`` puts it between the doc's markers, where
+``tests/test_statistics_doc.py`` reads it back). The plan is the pilot's table, frozen on 2026-12-24: the ``power.csv``
+the report (``python -m sb3_dbrm reproduce ... --report-only``) wrote from the ``thesis`` profile's 10 seeds per group.
+Each report's ``power.csv`` is recomputed from its own runs; the plan's :func:`runs_to_plan` sized the runs after it.
 """
 
 import argparse
@@ -29,7 +30,7 @@ N_SEARCH = 1_000_000
 
 DOC = Path("docs/statistics.md")
 POWER_START, POWER_END = "<!-- power-table:start -->\n", "<!-- power-table:end -->"
-POWER_CSV = Path("results/thesis/power.csv")
+PLAN_CSV = Path("results/thesis/power_plan.csv")
 
 
 def one_sided_power(effect_size: float, n: int, alpha: float, paired: bool) -> float:
@@ -77,6 +78,17 @@ def required_n(sd: float, margin: float, alpha: float, paired: bool, equivalence
     return float(high)
 
 
+def runs_to_plan(n_required: float, cap: int) -> int:
+    """
+    The runs per group the power rule plans for a hypothesis: its n for 80% power, or its experiment's cap if less.
+
+    :param n_required: the n for 80% power (:func:`required_n`; infinite when no n reaches it)
+    :param cap: the experiment's cap
+    :return: the runs to plan
+    """
+    return math.ceil(n_required) if n_required <= cap else int(cap)
+
+
 def power_markdown(frame: pd.DataFrame) -> str:
     """
     Markdown of the power table: one row per tested hypothesis.
@@ -106,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sb3_dbrm.reports.power", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     doc = commands.add_parser("doc", help="the power table of docs/statistics.md")
-    doc.add_argument("--csv", type=Path, default=POWER_CSV)
+    doc.add_argument("--csv", type=Path, default=PLAN_CSV)
     doc.add_argument("--write", action="store_true", help="put it between the doc's markers")
     args = parser.parse_args(argv)
     table = power_markdown(pd.read_csv(args.csv))
