@@ -13,14 +13,10 @@ from torch import nn
 
 from sb3_dbrm import DBRM, DSBRM, PNormDBRM
 from sb3_dbrm.common.heads import QHeadNetwork
-from sb3_dbrm.common.thesis import (
-    DEFAULTS_STUDY_HYPERPARAMS,
-    DUELING_EXPLORE_HYPERPARAMS,
-    THESIS_HYPERPARAMS,
-    thesis_settings,
-)
+from sb3_dbrm.common.thesis import DEFAULTS_STUDY_HYPERPARAMS, DUELING_EXPLORE_HYPERPARAMS, THESIS_HYPERPARAMS
 from sb3_dbrm.experiments.runs import build_model, model_kwargs
 from sb3_dbrm.experiments.spec import load_spec
+from sb3_dbrm.experiments.thesis_kwargs import thesis_settings
 from sb3_dbrm.reports import defaults as rule
 
 DATA = Path(__file__).parent / "data"

@@ -38,23 +38,3 @@ DUELING_EXPLORE_HYPERPARAMS: dict[str, Any] = dict(
 # 128. DBRM's and DSBRM's class defaults, written out: DBRM("MlpPolicy", env) trains as DBRM("MlpPolicy", env,
 # **DEFAULTS_STUDY_HYPERPARAMS) does. residual_weight stays 1: this is DBRM.
 DEFAULTS_STUDY_HYPERPARAMS: dict[str, Any] = dict(DUELING_EXPLORE_HYPERPARAMS, batch_size=128)
-
-
-def thesis_settings(algo_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:
-    """
-    The keyword arguments a reproduction run gives its algorithm: the thesis's settings where ``hyperparams``
-    leaves a key out, for DBRM and its subclasses (PNormDBRM, DSBRM), whose class defaults are not the thesis's.
-
-    Q-learning's arms (SB3's DQN, Double DQN) are returned as given: the specs write their settings out in full,
-    and the SB3 classes keep SB3's defaults. A ``policy_kwargs`` that is given replaces the thesis's as a whole,
-    as it replaces a class default.
-
-    :param algo_class: the algorithm's class
-    :param hyperparams: the spec's keyword arguments
-    :return: the keyword arguments to build the algorithm with
-    """
-    from sb3_dbrm.dbrm import DBRM  # the algorithms import this module
-
-    if issubclass(algo_class, DBRM):
-        return {**THESIS_HYPERPARAMS, **hyperparams}
-    return dict(hyperparams)

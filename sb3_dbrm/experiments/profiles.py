@@ -13,11 +13,11 @@ from typing import Any, cast
 
 import yaml
 
-from sb3_dbrm.common.thesis import thesis_settings
 from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig, SweepSpec
 from sb3_dbrm.experiments.deepq_profile import deepq_spec
 from sb3_dbrm.experiments.spec import parse_spec
 from sb3_dbrm.experiments.spec_checks import ALGORITHMS, SpecError
+from sb3_dbrm.experiments.thesis_kwargs import thesis_settings
 
 EXPERIMENTS = ("onpolicy", "noise", "offline", "chain", "pnorm", "drift", "factors")
 SPEC_FILES = {

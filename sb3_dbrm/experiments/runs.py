@@ -28,7 +28,6 @@ from sb3_dbrm import DSBRM
 from sb3_dbrm.callbacks import BellmanResidualCallback, RestoreBestCheckpoint, TerminationCounter, ThesisEvalCallback
 from sb3_dbrm.common.diagnostics import replay_action_gap, value_calibration
 from sb3_dbrm.common.heads import QHeadPolicy
-from sb3_dbrm.common.thesis import thesis_settings
 from sb3_dbrm.experiments.configs import DatasetConfig, RunConfig
 from sb3_dbrm.experiments.results import tidy_rows, write_csv
 from sb3_dbrm.experiments.spec_checks import ALGORITHMS, HEAD_KWARGS, activation_from_name
@@ -43,6 +42,7 @@ from sb3_dbrm.experiments.storage import (
     task_lock,
     wipe,
 )
+from sb3_dbrm.experiments.thesis_kwargs import thesis_settings
 from sb3_dbrm.offline import TransitionDataset, collect_dataset, train_offline
 
 DATASETS_FOLDER = "datasets"
@@ -138,7 +138,7 @@ def build_model(
 
     :param algo: a key of :data:`~sb3_dbrm.experiments.spec_checks.ALGORITHMS`
     :param hyperparams: the spec's keyword arguments (``policy`` among them; activation names resolved here), on
-        top of the thesis's settings for DBRM and its subclasses (:func:`~sb3_dbrm.common.thesis.thesis_settings`:
+        top of the thesis's settings for DBRM and its subclasses (:func:`~sb3_dbrm.experiments.thesis_kwargs.thesis_settings`:
         a spec's ``dbrm: {}`` is the thesis's DBRM, whatever the class defaults)
     :param env_id: environment id
     :param noise_level: transition noise

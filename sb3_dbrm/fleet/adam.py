@@ -12,6 +12,9 @@ from collections.abc import Sequence
 
 import torch as th
 
+# elements per cache line and multiple of every vector width of float32 (AVX-512: 16): the flat buffers' parameters
+# start on multiples of it (sb3_dbrm.fleet.networks)
+ALIGNMENT = 16
 # the fused kernel's four lists: parameters, gradients, first and second moments
 _Lists = tuple[list[th.Tensor], list[th.Tensor], list[th.Tensor], list[th.Tensor]]
 
@@ -88,13 +91,11 @@ class StackedAdam:
         The kernel steps each tensor of its list on the CPU's vectors, and the last ``numel % vector width``
         elements of a tensor one by one, which rounds differently. So that a member steps exactly as its SB3 class's
         Adam steps that member's parameters, each of them one tensor, a member's part of a parameter whose size is not
-        a multiple of :data:`~sb3_dbrm.fleet.networks.ALIGNMENT` (the output bias, of n_actions entries) is a tensor of
+        a multiple of :data:`ALIGNMENT` (the output bias, of n_actions entries) is a tensor of
         its own. A parameter whose size is one is stored, all members together, as one tensor (its padding included,
         zeros that stay zero), where the learning rate is shared; with a learning rate per member, each member's
         part of every parameter is its own tensor, in the call of its rate.
         """
-        from sb3_dbrm.fleet.networks import ALIGNMENT
-
         assert self.storage is not None and self.grad_storage is not None
         buffers = (self.storage, self.grad_storage, self._flat[0], self._flat[1])
         by_rate: dict[float, list[int]] = {}

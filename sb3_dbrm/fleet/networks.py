@@ -14,7 +14,7 @@ import torch as th
 from stable_baselines3.dqn.policies import QNetwork
 from torch import nn
 
-from sb3_dbrm.fleet.adam import StackedAdam, clip_member_grad_norms
+from sb3_dbrm.fleet.adam import ALIGNMENT, StackedAdam, clip_member_grad_norms
 
 __all__ = ["StackedAdam", "StackedHead", "StackedQNetwork", "clip_member_grad_norms", "member_linears"]
 
@@ -34,10 +34,6 @@ class StackedHead:
     stream_layers: int
     dueling: bool
     activation_fn: type[nn.Module]
-
-
-# elements per cache line and multiple of every vector width of float32 (AVX-512: 16)
-ALIGNMENT = 16
 
 
 def _padded(n: int) -> int:
