@@ -22,7 +22,7 @@ from torch import nn
 
 from sb3_dbrm import DBRM, DSBRM, DoubleDQN, PNormDBRM
 from sb3_dbrm.zoo import HYPERPARAMS_DIR, ZooExperimentManager, hyperparams_path
-from sb3_dbrm.zoo.cli import main
+from sb3_dbrm.zoo.cli import main, portable_args
 from sb3_dbrm.zoo.samplers import sample_dbrm_params, sample_pnorm_dbrm_params
 from sb3_dbrm.zoo.validation import accepts
 
@@ -461,3 +461,12 @@ def test_savefig_saves_only_the_figures_the_command_made(trained, monkeypatch):
         assert plt.fignum_exists(other.number)
     finally:
         plt.close(other)
+
+
+def test_a_recorded_command_names_paths_relative_to_where_it_ran(tmp_path):
+    conf = tmp_path / "sub" / "dbrm.yml"
+    outside = tmp_path.parent / "elsewhere.yml"
+    args = ["--algo", "dbrm", "-conf", str(conf), "-f", "logs", "--storage", "sqlite:///s.db", "-i", str(outside)]
+    portable = portable_args(args, cwd=tmp_path)
+    expected = ["--algo", "dbrm", "-conf", "sub/dbrm.yml", "-f", "logs", "--storage", "sqlite:///s.db", "-i", str(outside)]
+    assert portable == expected

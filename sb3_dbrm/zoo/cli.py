@@ -228,10 +228,30 @@ def train(args: list[str]) -> int:
         ZooExperimentManager,
         engine=engine,
         seeds_per_trial=seeds_per_trial,
-        command=f"python -m sb3_dbrm.zoo train {shlex.join(args)}",
+        command=f"python -m sb3_dbrm.zoo train {shlex.join(portable_args(args))}",
     )
     with _replaced(rl_zoo3.train, "ExperimentManager", manager):
         return _run_script("train", rest, rl_zoo3.train.train)
+
+
+def portable_args(args: list[str], cwd: str | os.PathLike | None = None) -> list[str]:
+    """
+    A command's arguments as a study records them: an absolute path under the working directory made relative to it
+    (``hyperparams-path`` prints absolute paths), so the command reruns from another clone and names no machine's
+    folders.
+
+    :param args: the arguments
+    :param cwd: the directory they were given in (``None``: the current one)
+    :return: the arguments
+    """
+    here = Path(cwd if cwd is not None else os.getcwd()).resolve()
+    portable = []
+    for arg in args:
+        path = Path(arg)
+        if path.is_absolute() and path.resolve().is_relative_to(here):
+            arg = path.resolve().relative_to(here).as_posix()
+        portable.append(arg)
+    return portable
 
 
 def enjoy(args: list[str]) -> int:
