@@ -237,6 +237,7 @@ def test_the_docs_numbers_of_the_rerun_factor_arm_are_the_committed_results():
     then = pd.read_csv(root / "results" / "thesis" / "results.csv")
     today = today[(today["sweep"] == "onpolicy") & (today["algo"] == "dbrm")]
     then = then[(then["sweep"] == "factors_residual_weight") & (then["residual_weight"] == 0.0)]
+    today = today[today["seed"].isin(then["seed"].unique())]  # the factor arm's seeds 0-9 (on-policy has 0-49)
     doc = (root / "docs" / "candidates.md").read_text()
     for env in ("Acrobot-v1", "MountainCar-v0"):
         a, b = (frame[frame["env"] == env].sort_values(["seed", "timestep"]).reset_index(drop=True) for frame in (today, then))

@@ -2,6 +2,7 @@
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -23,6 +24,7 @@ from sb3_dbrm.experiments.spec_checks import SpecError
 from sb3_dbrm.reports import pnorm, thesis
 from sb3_dbrm.reports.claims import NOT_REPRODUCED, REPRODUCED, UNDERPOWERED, decide
 
+ROOT = Path(__file__).resolve().parents[1]
 FINAL = {  # (env, algo) -> final return: DBRM wins CartPole, ties Acrobot, loses MountainCar
     ("CartPole-v1", "dbrm"): 480.0,
     ("CartPole-v1", "dqn"): 250.0,
@@ -569,3 +571,25 @@ def test_factor_study_under_deepq_judges_each_factor_against_the_deepq_settings(
         ("deepq settings", "Double DQN"),
     ]
     assert "The deepq settings are the on-policy experiment's runs" in section.markdown
+
+
+def test_a_section_beside_the_onpolicy_experiment_reads_its_own_seeds_only(tmp_path):
+    # the committed thesis record without the on-policy seeds run to the plan (10-49): the on-policy section waits
+    # for them, the off-policy, drift and factor sections do not, and compare runs of their own seeds 0-9 only
+    from sb3_dbrm.experiments.reproduction import Reproduction
+
+    results = pd.read_csv(ROOT / "results" / "thesis" / "results.csv")
+    full = results[results["sweep"] == "onpolicy"]
+    results[(results["sweep"] != "onpolicy") | (results["seed"] < 10)].to_csv(tmp_path / "results.csv", index=False)
+    job = Reproduction(tmp_path, "thesis", 1, train=False)
+    assert job.own_seeds("onpolicy") == set(range(50)) and job.own_seeds("offline") == set(range(10))
+    assert job.incomplete("onpolicy") is not None
+    assert all(job.incomplete(experiment) is None for experiment in ("offline", "drift", "factors"))
+    assert set(job.onpolicy_of("offline")["seed"]) == set(range(10))
+    # with every on-policy seed recorded, the off-policy section still compares the same 10 + 10 runs
+    results.to_csv(tmp_path / "results.csv", index=False)
+    job = Reproduction(tmp_path, "thesis", 1, train=False)
+    assert set(job.sweep("onpolicy")["seed"]) == set(full["seed"]) == set(range(50))
+    verdicts = decide(job.section("offline").claims)
+    sizes = {part.n for verdict in verdicts for part in (verdict.parts or (verdict,)) if part.n}
+    assert sizes and sizes <= {(10, 10), (10,)}, sizes

@@ -467,6 +467,6 @@ def test_a_recorded_command_names_paths_relative_to_where_it_ran(tmp_path):
     conf = tmp_path / "sub" / "dbrm.yml"
     outside = tmp_path.parent / "elsewhere.yml"
     args = ["--algo", "dbrm", "-conf", str(conf), "-f", "logs", "--storage", "sqlite:///s.db", "-i", str(outside)]
-    portable = portable_args(args, cwd=tmp_path)
+    portable = portable_args([*args, f"--log-folder={tmp_path / 'logs'}"], cwd=tmp_path)
     expected = ["--algo", "dbrm", "-conf", "sub/dbrm.yml", "-f", "logs", "--storage", "sqlite:///s.db", "-i", str(outside)]
-    assert portable == expected
+    assert portable == [*expected, "--log-folder=logs"]

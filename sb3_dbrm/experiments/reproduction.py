@@ -70,9 +70,10 @@ class Reproduction(ReproductionRuns):
         for name in names:
             self.sweep(name)
         reads = SECTION_RUNS.get(experiment, lambda run: True)
+        seeds = self.own_seeds(experiment)
         counts = {}
         for name in names:
-            runs = [run.run_id for run in self.specs[name].runs if reads(run)]
+            runs = [run.run_id for run in self.specs[name].runs if reads(run) and (name != "onpolicy" or run.seed in seeds)]
             counts[name] = (len(self.finished[name].intersection(runs)), len(runs))
         n_done, n_runs = (sum(count[i] for count in counts.values()) for i in (0, 1))
         if n_done == n_runs:
@@ -89,6 +90,23 @@ class Reproduction(ReproductionRuns):
             n_long = sum(run.extra.get("p", 2.0) == top for run in pnorm_runs)
             detail += "\n\n" + pnorm_scope(max(run.n_timesteps for run in pnorm_runs), len(pnorm_runs), n_long)
         return incomplete_section(TITLES[experiment], n_done, n_runs, detail)
+
+    def own_seeds(self, experiment: str) -> set[int]:
+        """
+        The seeds of an experiment's own sweeps: those of the on-policy runs that a section beside the on-policy
+        experiment reads (the off-policy comparison, the residual drift, the factor study), so that it compares runs
+        of the same seeds whatever the on-policy experiment's n (``docs/statistics.md``, the plan's runs).
+
+        :param experiment: one of :data:`EXPERIMENTS`
+        :return: the seeds (for the on-policy experiment, its own)
+        """
+        names = [name for name in experiment_sweeps(experiment) if name != "onpolicy"] or ["onpolicy"]
+        return {run.seed for name in names for run in self._prepare(name).runs}
+
+    def onpolicy_of(self, experiment: str) -> pd.DataFrame:
+        """The on-policy sweep's results of the seeds of an experiment's own sweeps (:meth:`own_seeds`)."""
+        frame = self.sweep("onpolicy")
+        return frame[frame["seed"].isin(self.own_seeds(experiment))]
 
     def model_path(self, experiment: str, run_id: str) -> Path:
         """The saved final model of a run."""
@@ -110,7 +128,7 @@ class Reproduction(ReproductionRuns):
             frame = self.sweep("offline")
             dataset = self.specs["offline"].runs[0].dataset
             collector = ALGORITHMS[dataset.algo].__name__ if dataset is not None else "DQN"
-            return thesis.offline_section(frame, self.sweep("onpolicy"), self.out, collector)
+            return thesis.offline_section(frame, self.onpolicy_of("offline"), self.out, collector)
         if experiment == "pnorm":
             from sb3_dbrm.reports.pnorm import pnorm_section
 
@@ -124,7 +142,7 @@ class Reproduction(ReproductionRuns):
         if experiment == "factors":
             from sb3_dbrm.reports.factors import factors_section
 
-            onpolicy, *factors = (self.sweep(name) for name in NEEDS["factors"])
+            onpolicy, *factors = (self.onpolicy_of("factors"), *(self.sweep(name) for name in NEEDS["factors"][1:]))
             gamma = hyperparameter(self.specs["factors"].runs[0], "gamma")
             base = self.specs["onpolicy"]
             changes = {self.specs[name].name: setting_changes(base, self.specs[name]) for name in NEEDS["factors"][1:]}
@@ -212,7 +230,7 @@ class Reproduction(ReproductionRuns):
         from sb3_dbrm.reports.drift import residual_drift
 
         start = time.perf_counter()
-        online, offline = (self.sweep(name) for name in NEEDS["drift"])
+        online, offline = self.onpolicy_of("drift"), self.sweep("offline")
         runs = {}
         for name, frame in (("onpolicy", online), ("offline", offline)):
             rows = frame[(frame["env"] == DRIFT_ENV) & (frame["algo"] == "dbrm")].drop_duplicates("run_id")

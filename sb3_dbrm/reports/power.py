@@ -102,11 +102,12 @@ def power_markdown(frame: pd.DataFrame) -> str:
     ]
     for row in frame.itertuples(index=False):
         needed = "> 10⁶" if not np.isfinite(row.n_required) else f"{row.n_required:.0f}"
-        plan = f"{row.n_required:.0f}" if row.n_required <= row.cap else f"{row.cap} (underpowered at the cap)"
+        plan = runs_to_plan(row.n_required, row.cap)
+        plan_text = f"{plan}" if row.n_required <= row.cap else f"{plan} (underpowered at the cap)"
         claim = str(row.claim).replace("|", "\\|")
         lines.append(
             f"| {row.family} | {claim} | {row.test} | {row.margin:.3g} | {row.n:.0f} | {row.pilot_sd:.3g} | "
-            f"{row.planning_alpha:.2g} | {needed} | {row.cap} | {plan} |"
+            f"{row.planning_alpha:.2g} | {needed} | {row.cap} | {plan_text} |"
         )
     return "\n".join(lines) + "\n"
 

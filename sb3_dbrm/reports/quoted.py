@@ -125,9 +125,15 @@ def section_claims(key: str) -> Callable[[], str]:
     return make
 
 
+def _onpolicy_of_seeds(finals: pd.DataFrame, seeds: set[int]) -> pd.DataFrame:
+    """The rows of every sweep but the on-policy one, and the on-policy rows of ``seeds`` (a table's other runs')."""
+    return finals[(finals["sweep"] != "onpolicy") | finals["seed"].isin(seeds)]
+
+
 def offline_table() -> str:
     """Off-policy and on-policy final returns per env and arm, and the off-policy DBRM's q0 / mc0."""
     finals = final_rows(_results())
+    finals = _onpolicy_of_seeds(finals, set(finals[finals["sweep"] == "offline"]["seed"]))
     lines = [
         "| env | DQN off-policy | DBRM off-policy | DQN on-policy | DBRM on-policy | DBRM off-policy q0 / mc0 |",
         "|---|---|---|---|---|---|",
@@ -225,6 +231,7 @@ def factor_table(env: str = "Acrobot-v1") -> str:
     """
     finals = final_rows(_results())
     finals = finals[finals["env"] == env]
+    finals = _onpolicy_of_seeds(finals, set(finals[finals["sweep"].str.startswith("factors_")]["seed"]))
     lines = [
         "| variant (one change on the thesis settings) | DBRM | Q-learning arm | DBRM terminated | DBRM q0 / mc0 |"
         " DBRM action gap |",

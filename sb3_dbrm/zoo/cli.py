@@ -236,21 +236,26 @@ def train(args: list[str]) -> int:
 
 def portable_args(args: list[str], cwd: str | os.PathLike | None = None) -> list[str]:
     """
-    A command's arguments as a study records them: an absolute path under the working directory made relative to it
-    (``hyperparams-path`` prints absolute paths), so the command reruns from another clone and names no machine's
-    folders.
+    A command's arguments as a study records them: an absolute path under the working directory (an argument, or a
+    ``--flag=PATH`` value) made relative to it (``hyperparams-path`` prints absolute paths), so the command reruns from
+    another clone and names no machine's folders.
 
     :param args: the arguments
     :param cwd: the directory they were given in (``None``: the current one)
     :return: the arguments
     """
     here = Path(cwd if cwd is not None else os.getcwd()).resolve()
+
+    def relative(text: str) -> str:
+        path = Path(text)
+        if path.is_absolute() and path.resolve().is_relative_to(here):
+            return path.resolve().relative_to(here).as_posix()
+        return text
+
     portable = []
     for arg in args:
-        path = Path(arg)
-        if path.is_absolute() and path.resolve().is_relative_to(here):
-            arg = path.resolve().relative_to(here).as_posix()
-        portable.append(arg)
+        flag, equals, value = arg.partition("=")
+        portable.append(f"{flag}={relative(value)}" if equals and flag.startswith("-") else relative(arg))
     return portable
 
 
