@@ -17,7 +17,7 @@ from sb3_dbrm.experiments import reproduction_runs
 from sb3_dbrm.experiments.configs import RunConfig
 from sb3_dbrm.experiments.plan import plan
 from sb3_dbrm.experiments.plan_table import plan_text
-from sb3_dbrm.experiments.profiles import EXPERIMENTS, profile_spec
+from sb3_dbrm.experiments.profiles import EXPERIMENTS, PLANNED_SEEDS, profile_spec
 from sb3_dbrm.experiments.rates import FLEET_OFFLINE_RATE, FLEET_ONLINE_RATE, SB3_ONLINE_RATE, fleet_rate
 from sb3_dbrm.experiments.record import Record
 from sb3_dbrm.experiments.reproduce import main, reproduce
@@ -159,10 +159,14 @@ def test_the_thesis_plan_counts_the_thesis_compute():
         "factors_exploration",
         "factors_deepq_head",
     ]
-    # 226.2M agent-steps with the datasets' collection (216.6M before the factor study's hypotheses and β = 0.25,
-    # 0.75: 160 runs of 60k steps), less the 30 x 1.875M learning steps of the exploration buffers' collectors: on
-    # the fleet engine they start from the off-policy datasets' collectors, which learned the same
-    assert sum(p.agent_steps for p in plans) == 226_200_000 - 30 * 1_875_000 and sum(p.n_runs for p in plans) == 880
+    # 226.2M agent-steps with the datasets' collection at the pilot's 10 on-policy seeds (216.6M before the factor
+    # study's hypotheses and β = 0.25, 0.75: 160 runs of 60k steps), less the 30 x 1.875M learning steps of the
+    # exploration buffers' collectors: on the fleet engine they start from the off-policy datasets' collectors, which
+    # learned the same; and the on-policy seeds the power rule's plan adds (2 arms x 150k steps per seed)
+    added = len(PLANNED_SEEDS["onpolicy"]) - 10
+    assert plans[0].agent_steps == (10 + added) * 2 * (30_000 + 60_000 + 60_000) and plans[0].n_runs == (10 + added) * 6
+    assert sum(p.agent_steps for p in plans) == 226_200_000 - 30 * 1_875_000 + added * 2 * 150_000
+    assert sum(p.n_runs for p in plans) == 880 + added * 6
     offline = {p.sweep: p for p in plans}
     assert offline["offline"].n_datasets == offline["pnorm_offline"].n_datasets == 30
     assert len(offline["offline"].fleet_datasets) == 30
