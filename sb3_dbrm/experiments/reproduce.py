@@ -122,7 +122,7 @@ def reproduce(
             if profile_residual_weight(profile) == 0.0
             else []
         ),
-        *([planned_text(profile)] if planned_text(profile) else []),
+        *filter(None, [planned_text(profile)]),
         f"Every figure shows the mean over seeds with its {CONFIDENCE:.0%} bootstrap CI ({steps_text(N_RESAMPLES)} resamples,"
         " scipy.stats.bootstrap)" + (";" if job.specs else "."),
         *settings_text(job.specs.values()).splitlines(),
